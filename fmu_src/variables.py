@@ -1,0 +1,167 @@
+"""The declarative variable tables of the two FMUs: the one source of truth.
+
+The pythonfmu slaves register their variables from these tables, the build step
+completes ``modelDescription.xml`` (units, ranges, model structure) from them, and the
+master and the tests find inputs, outputs and parameters here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+from plant.params import AirframeParams
+from plant.state import INPUTS, STATES
+
+#: Capacity of the mission table on the controller FMU.
+MAX_WAYPOINTS = 16
+
+
+@dataclass(frozen=True)
+class FmuVar:
+    """One FMU scalar variable.
+
+    Attributes
+    ----------
+    name : str
+        FMU variable name.
+    causality : {"parameter", "input", "output"}
+    variability : {"fixed", "tunable", "discrete", "continuous"}
+    unit : str
+        SI unit symbol, ``""`` for dimensionless.
+    description : str
+    start : float or int or bool
+        Start value (defaults for parameters, initial values for inputs and outputs).
+    type : {"Real", "Integer", "Boolean"}
+    min, max : float, optional
+        Allowed range; checked by the slave at initialisation for parameters.
+    """
+
+    name: str
+    causality: str
+    variability: str
+    unit: str
+    description: str
+    start: float | int | bool
+    type: str = "Real"
+    min: float | None = None
+    max: float | None = None
+
+
+def _airframe_parameters(prefix: str) -> list[FmuVar]:
+    """Airframe parameters, one per field of :class:`AirframeParams` (same defaults)."""
+    out = []
+    for f in fields(AirframeParams):
+        lo = None
+        if f.name in ("mass", "J_xx", "J_yy", "J_zz", "g", "F_y_max", "M_x_max", "M_y_max", "M_z_max", "v_cruise"):
+            lo = 1e-6
+        elif f.name in ("rho", "CdA_x", "CdA_y", "CdA_z"):
+            lo = 0.0
+        out.append(FmuVar(f"{prefix}{f.name}", "parameter", "fixed", f.metadata["unit"], f.metadata["doc"], f.default, min=lo))
+    return out
+
+
+def _state_vars(causality: str, variability: str) -> list[FmuVar]:
+    return [FmuVar(s.name, causality, variability, s.unit, s.description, 0.0) for s in STATES]
+
+
+def _input_vars(causality: str, variability: str, prefix: str = "") -> list[FmuVar]:
+    return [FmuVar(prefix + s.name, causality, variability, s.unit, s.description, 0.0) for s in INPUTS]
+
+
+# --- plant FMU ----------------------------------------------------------------------------
+
+PLANT_INITIAL_STATE = [
+    FmuVar(f"{s.name}_0", "parameter", "fixed", s.unit, f"initial {s.description}", 0.0) for s in STATES
+]
+
+PLANT_VARIABLES: tuple[FmuVar, ...] = tuple(
+    _airframe_parameters("")
+    + PLANT_INITIAL_STATE
+    + [
+        FmuVar("wind_n_x", "parameter", "fixed", "m/s", "constant wind towards north, NED", 0.0),
+        FmuVar("wind_n_y", "parameter", "fixed", "m/s", "constant wind towards east, NED", 0.0),
+        FmuVar("wind_n_z", "parameter", "fixed", "m/s", "constant wind downwards, NED", 0.0),
+        FmuVar("max_substep", "parameter", "fixed", "s", "largest RK4 sub-step inside a communication step", 0.025, min=1e-5, max=1.0),
+    ]
+    + _input_vars("input", "continuous")
+    + _state_vars("output", "continuous")
+    + [FmuVar("airspeed", "output", "continuous", "m/s", "magnitude of the air-relative velocity", 0.0)]
+)
+
+# --- controller FMU -----------------------------------------------------------------------
+
+CONTROLLER_TUNING: list[FmuVar] = [
+    FmuVar("sample_period", "parameter", "fixed", "s", "MPC sample period; the first horizon step", 0.1, min=0.005, max=1.0),
+    FmuVar("horizon_steps", "parameter", "fixed", "", "number of prediction steps N", 30, "Integer", 2, 200),
+    FmuVar("lookahead", "parameter", "fixed", "s", "prediction horizon length (geometric grid when > N * sample_period)", 24.0, min=0.01, max=300.0),
+    FmuVar("prediction_mode", "parameter", "fixed", "", "0: SDC frozen at x_k (paper), 1: SDC along the shifted previous plan (LTV)", 1, "Integer", 0, 1),
+    FmuVar("model_drag", "parameter", "fixed", "", "1: the SDC model includes the quadratic drag term in A22, 0: rigid body only", 1, "Integer", 0, 1),
+    FmuVar("disturbance_gain", "parameter", "fixed", "", "gain of the additive-acceleration estimator (0 disables it)", 0.2, min=0.0, max=1.0),
+    FmuVar("speed_cmd", "parameter", "tunable", "m/s", "commanded speed over ground", 75.0, min=1.0, max=400.0),
+    FmuVar("acceptance_radius", "parameter", "fixed", "m", "waypoint reached within this horizontal distance", 150.0, min=1.0, max=1e5),
+    FmuVar("los_distance", "parameter", "fixed", "m", "line-of-sight look-ahead distance of the path guidance", 800.0, min=1.0, max=1e5),
+    FmuVar("bank_max", "parameter", "fixed", "rad", "largest bank angle of the guidance and the MPC bound", 0.7854, min=0.05, max=1.4),
+    FmuVar("pitch_max", "parameter", "fixed", "rad", "largest |pitch| in the MPC bound", 0.5236, min=0.05, max=1.4),
+    FmuVar("climb_angle_max", "parameter", "fixed", "rad", "largest flight-path angle of the guidance", 0.0873, min=0.005, max=0.8),
+    FmuVar("speed_min", "parameter", "fixed", "m/s", "lower speed bound of the MPC (soft)", 50.0, min=0.0, max=400.0),
+    FmuVar("speed_max", "parameter", "fixed", "m/s", "upper speed bound of the MPC (soft)", 100.0, min=1.0, max=500.0),
+    FmuVar("w_speed", "parameter", "fixed", "", "state weight on body-x speed error, per (m/s)^2 s", 1.0, min=0.0),
+    FmuVar("w_sideslip", "parameter", "fixed", "", "state weight on body-y velocity, per (m/s)^2 s", 4.0, min=0.0),
+    FmuVar("w_heave", "parameter", "fixed", "", "state weight on body-z velocity, per (m/s)^2 s", 0.2, min=0.0),
+    FmuVar("w_altitude", "parameter", "fixed", "", "state weight on altitude error, per m^2 s", 0.01, min=0.0),
+    FmuVar("w_heading", "parameter", "fixed", "", "state weight on heading error, per rad^2 s", 200.0, min=0.0),
+    FmuVar("w_attitude", "parameter", "fixed", "", "state weight on roll/pitch error, per rad^2 s", 20.0, min=0.0),
+    FmuVar("w_rate", "parameter", "fixed", "", "state weight on body-rate error, per (rad/s)^2 s", 5.0, min=0.0),
+    FmuVar("w_input", "parameter", "fixed", "", "weight on inputs normalised by their range, per s", 10.0, min=0.0),
+    FmuVar("qp_max_iter", "parameter", "fixed", "", "OSQP iteration limit per sample", 400, "Integer", 10, 100000),
+]
+
+MISSION: list[FmuVar] = [
+    FmuVar("wp_count", "parameter", "fixed", "", f"number of waypoints used (at most {MAX_WAYPOINTS})", 0, "Integer", 0, MAX_WAYPOINTS)
+]
+for _i in range(MAX_WAYPOINTS):
+    MISSION += [
+        FmuVar(f"wp{_i:02d}_n_x", "parameter", "fixed", "m", f"waypoint {_i} north, NED", 0.0),
+        FmuVar(f"wp{_i:02d}_n_y", "parameter", "fixed", "m", f"waypoint {_i} east, NED", 0.0),
+        FmuVar(f"wp{_i:02d}_n_z", "parameter", "fixed", "m", f"waypoint {_i} down, NED (altitude = -z)", 0.0),
+    ]
+
+#: Status codes of the controller output ``status``.
+STATUS_CODES = {
+    0: "solved",
+    1: "solved inaccurately (used)",
+    2: "solver failed: shifted previous plan applied",
+    3: "solver failed and no plan: trim level flight applied",
+    4: "non-finite input: shifted previous plan applied",
+    5: "non-finite input and no plan: trim level flight applied",
+}
+
+CONTROLLER_OUTPUTS: list[FmuVar] = _input_vars("output", "discrete") + [
+    FmuVar("status", "output", "discrete", "", "; ".join(f"{k}: {v}" for k, v in STATUS_CODES.items()), 0, "Integer"),
+    FmuVar("qp_iterations", "output", "discrete", "", "OSQP iterations of the last sample", 0, "Integer"),
+    FmuVar("qp_solve_time", "output", "discrete", "s", "OSQP's own solve time of the last sample", 0.0),
+    FmuVar("step_time", "output", "discrete", "s", "wall time of the last controller sample", 0.0),
+    FmuVar("wp_index", "output", "discrete", "", "index of the active waypoint", 0, "Integer"),
+    FmuVar("mission_complete", "output", "discrete", "", "all waypoints reached or passed", False, "Boolean"),
+    FmuVar("cross_track_error", "output", "discrete", "m", "signed horizontal distance right of the active leg", 0.0),
+    FmuVar("heading_ref", "output", "discrete", "rad", "heading commanded by the guidance", 0.0),
+    FmuVar("altitude_ref", "output", "discrete", "m", "altitude commanded by the guidance", 0.0),
+]
+
+CONTROLLER_VARIABLES: tuple[FmuVar, ...] = tuple(
+    _airframe_parameters("")
+    + CONTROLLER_TUNING
+    + MISSION
+    + _state_vars("input", "continuous")
+    + CONTROLLER_OUTPUTS
+)
+
+
+def by_causality(table: tuple[FmuVar, ...], causality: str) -> list[FmuVar]:
+    """Variables of one causality, in table order."""
+    return [v for v in table if v.causality == causality]
+
+
+def defaults(table: tuple[FmuVar, ...]) -> dict[str, float | int | bool]:
+    """Start values of the parameters of a table, by name."""
+    return {v.name: v.start for v in table if v.causality == "parameter"}

@@ -1,0 +1,82 @@
+"""Fixed-step RK4 integration, with sub-steps inside each communication step."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from plant.dynamics import f_quat, internal_from_state, saturate, state_from_internal
+from plant.params import AirframeParams
+
+
+def rk4_step(fun: Callable[[np.ndarray], np.ndarray], s: np.ndarray, dt: float) -> np.ndarray:
+    """One classical 4th-order Runge-Kutta step of ``s' = fun(s)`` over ``dt`` seconds."""
+    k1 = fun(s)
+    k2 = fun(s + 0.5 * dt * k1)
+    k3 = fun(s + 0.5 * dt * k2)
+    k4 = fun(s + dt * k3)
+    return s + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+class RigidBodyPlant:
+    """The plant as a plain Python model: quaternion state, RK4 with sub-steps.
+
+    Parameters
+    ----------
+    params : AirframeParams
+    x0 : numpy.ndarray, shape (12,)
+        Initial state in the layout of :mod:`plant.state`.
+    wind_n : numpy.ndarray, shape (3,), optional
+        Constant wind, NED, m/s.
+    max_substep : float
+        Largest RK4 sub-step, s. A communication step ``h`` is split into
+        ``ceil(h / max_substep)`` equal sub-steps.
+    drag : bool
+        Include aerodynamic drag.
+    """
+
+    def __init__(
+        self,
+        params: AirframeParams,
+        x0: np.ndarray,
+        wind_n: np.ndarray | None = None,
+        max_substep: float = 0.025,
+        drag: bool = True,
+    ) -> None:
+        if not max_substep > 0.0:
+            raise ValueError(f"max_substep = {max_substep!r} s: must be > 0")
+        self.params = params
+        self.wind_n = None if wind_n is None else np.asarray(wind_n, float)
+        self.max_substep = float(max_substep)
+        self.drag = drag
+        self.s = internal_from_state(np.asarray(x0, float))
+
+    @property
+    def x(self) -> np.ndarray:
+        """Current 12-state (Euler) vector, shape (12,)."""
+        return state_from_internal(self.s)
+
+    def step(self, u: np.ndarray, h: float) -> np.ndarray:
+        """Advance by a communication step ``h`` s with the input held (ZOH).
+
+        The input is saturated at the airframe limits first.
+
+        Returns
+        -------
+        numpy.ndarray, shape (12,)
+            State at the end of the step.
+        """
+        u_sat = saturate(np.asarray(u, float), self.params)
+        n = max(1, int(np.ceil(h / self.max_substep - 1e-9)))
+        dt = h / n
+
+        def rhs(s: np.ndarray) -> np.ndarray:
+            return f_quat(s, u_sat, self.params, self.wind_n, self.drag)
+
+        s = self.s
+        for _ in range(n):
+            s = rk4_step(rhs, s, dt)
+            s[6:10] /= np.linalg.norm(s[6:10])  # keep the quaternion on the unit sphere
+        self.s = s
+        return self.x
