@@ -1,0 +1,407 @@
+"""The SDC-MPC waypoint controller: one sample = guidance + SDC + ZOH + QP.
+
+Plain Python, no FMI. The pythonfmu adapter (``uav_mpc_controller_fmu.py``)
+only maps FMU variables to :meth:`MpcController.from_parameters` and
+:meth:`MpcController.step`.
+
+Per sample ``k`` (period ``Ts``):
+
+1. guidance: switch waypoints, LOS heading command, altitude target;
+2. references over the prediction grid ``tau_1 .. tau_N`` (first step ``Ts``,
+   then geometrically longer steps up to the look-ahead);
+3. SDC matrices ``A_c`` at ``x_k`` for every node (``prediction_mode = 0``, the
+   paper's frozen prediction) or along the previous plan shifted by one sample
+   (``prediction_mode = 1``, LTV);
+4. ZOH discretisation of every node, ``Ad_j, Bd_j``;
+5. the QP (fixed sparsity, value updates, warm start) gives ``du``; the first move
+   ``u0 + du_0`` is applied and the rest is kept as the next plan.
+
+An additive acceleration estimate (offset-free MPC) compares each measured state
+with the one-step prediction and feeds a constant input offset to the model.
+
+Data problems never raise: a failed QP applies the shifted previous plan, then trim
+level flight; a non-finite measurement does the same and says so in ``status``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fmu_src.discretize import zoh
+from fmu_src.guidance import GuidanceConfig, WaypointGuidance, wrap_angle
+from fmu_src.qp import LtvMpcQp
+from fmu_src.sdc import SdcModel
+from fmu_src.variables import CONTROLLER_VARIABLES, MAX_WAYPOINTS, STATUS_CODES
+from plant.dynamics import rotation_nb
+from plant.params import AirframeParams
+from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_U, N_U, N_X, POS, RATE, VEL
+
+_PARAMS = {v.name: v for v in CONTROLLER_VARIABLES if v.causality == "parameter"}
+_AIRFRAME_FIELDS = tuple(AirframeParams.__dataclass_fields__)
+
+STATUS_SOLVED, STATUS_INACCURATE, STATUS_PLAN, STATUS_TRIM, STATUS_BAD_INPUT_PLAN, STATUS_BAD_INPUT_TRIM = range(6)
+assert len(STATUS_CODES) == 6
+
+
+class ConfigError(ValueError):
+    """A controller parameter or the mission is invalid; the message names the variable."""
+
+
+@dataclass
+class StepResult:
+    """What one controller sample produces (the FMU outputs).
+
+    Attributes
+    ----------
+    u : numpy.ndarray, shape (6,)
+        Command ``[F_b (N), M_b (N m)]``, within the airframe limits.
+    status : int
+        See :data:`fmu_src.variables.STATUS_CODES`.
+    iterations : int
+        OSQP iterations.
+    solve_time, step_time : float
+        OSQP's own solve time and the wall time of the sample, s.
+    wp_index : int
+    mission_complete : bool
+    cross_track_error, heading_ref, altitude_ref : float
+        m, rad, m.
+    messages : list of str
+        Warnings for the FMI logger.
+    plan : numpy.ndarray, shape (N + 1, 12), optional
+        Predicted states, absolute NED positions.
+    """
+
+    u: np.ndarray
+    status: int = STATUS_SOLVED
+    iterations: int = 0
+    solve_time: float = 0.0
+    step_time: float = 0.0
+    wp_index: int = 0
+    mission_complete: bool = False
+    cross_track_error: float = 0.0
+    heading_ref: float = 0.0
+    altitude_ref: float = 0.0
+    messages: list[str] = field(default_factory=list)
+    plan: np.ndarray | None = None
+
+
+def time_grid(Ts: float, N: int, lookahead: float) -> np.ndarray:
+    """Step lengths of the prediction grid, shape (N,), s.
+
+    The first step is ``Ts``. If ``lookahead > N Ts`` the steps grow geometrically,
+    ``dt_j = Ts r^j``, with ``r`` such that they add up to ``lookahead``; otherwise
+    the grid is uniform at ``Ts``.
+    """
+    if lookahead <= N * Ts * (1 + 1e-9):
+        return np.full(N, Ts)
+    lo, hi = 1.0, 2.0
+    while Ts * (hi**N - 1) / (hi - 1) < lookahead:
+        hi *= 2.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if Ts * (mid**N - 1) / (mid - 1) < lookahead:
+            lo = mid
+        else:
+            hi = mid
+    return Ts * (0.5 * (lo + hi)) ** np.arange(N)
+
+
+class MpcController:
+    """SDC-MPC waypoint controller.
+
+    Build it with :meth:`from_parameters` (FMU parameter names and values).
+    """
+
+    def __init__(self, values: dict[str, float | int | bool]) -> None:
+        self.values = dict(values)
+        v = self.values
+        try:
+            self.airframe = AirframeParams(**{k: float(v[k]) for k in _AIRFRAME_FIELDS})
+        except ValueError as exc:
+            raise ConfigError(f"airframe parameters: {exc}") from None
+        self.Ts = float(v["sample_period"])
+        self.N = int(v["horizon_steps"])
+        self.mode = int(v["prediction_mode"])
+        self.model = SdcModel(self.airframe, drag=bool(v["model_drag"]))
+        self.speed_cmd = float(v["speed_cmd"])
+        self.dist_gain = float(v["disturbance_gain"])
+        n_wp = int(v["wp_count"])
+        self.waypoints = np.array(
+            [[float(v[f"wp{i:02d}_n_{a}"]) for a in "xyz"] for i in range(n_wp)], float
+        ).reshape(-1, 3)
+        for i in range(1, n_wp):
+            if np.hypot(*(self.waypoints[i, :2] - self.waypoints[i - 1, :2])) < 1.0:
+                raise ConfigError(
+                    f"wp{i:02d}_n_x/wp{i:02d}_n_y: waypoint {i} is {self.waypoints[i, :2].tolist()} m, "
+                    f"less than 1 m horizontally from waypoint {i - 1}; consecutive waypoints must differ"
+                )
+        if not float(v["speed_min"]) < self.speed_cmd < float(v["speed_max"]):
+            raise ConfigError(
+                f"speed_cmd = {self.speed_cmd} m/s must lie strictly between speed_min = {v['speed_min']} "
+                f"and speed_max = {v['speed_max']} m/s"
+            )
+        self.dt = time_grid(self.Ts, self.N, float(v["lookahead"]))
+        self.tau = np.cumsum(self.dt)  # node times 1..N after now
+        self._tau_all = np.concatenate([[0.0], self.tau])
+        # Shift of the plan by one sample on the (non-uniform) grid: interpolation weights.
+        t_new = np.minimum(self._tau_all + self.Ts, self._tau_all[-1])
+        self._sh_i = np.clip(np.searchsorted(self._tau_all, t_new, side="right") - 1, 0, self.N - 1)
+        span = self._tau_all[self._sh_i + 1] - self._tau_all[self._sh_i]
+        self._sh_w = np.clip((t_new - self._tau_all[self._sh_i]) / span, 0.0, 1.0)
+        self._sh_u = np.clip(np.searchsorted(self._tau_all, t_new[:-1] + 1e-12, side="right") - 1, 0, self.N - 1)
+
+        p = self.airframe
+        self.u0 = self.model.u0
+        self.u_scale = 0.5 * (p.u_max - p.u_min)
+        self.B_scaled = self.model.B * self.u_scale
+        self.u_trim = self._trim(self.speed_cmd)
+        self.guid_cfg = GuidanceConfig(
+            speed_cmd=self.speed_cmd,
+            acceptance_radius=float(v["acceptance_radius"]),
+            los_distance=float(v["los_distance"]),
+            bank_turn=0.75 * float(v["bank_max"]),
+            climb_angle_max=float(v["climb_angle_max"]),
+            g=p.g,
+        )
+        q_diag = np.zeros(N_X)
+        q_diag[2] = v["w_altitude"]
+        q_diag[3:6] = [v["w_speed"], v["w_sideslip"], v["w_heave"]]
+        q_diag[6:8] = v["w_attitude"]
+        q_diag[8] = v["w_heading"]
+        q_diag[9:12] = v["w_rate"]
+        Q = self.dt[:, None] * q_diag[None, :]
+        R = self.dt[:, None] * np.full(N_U, float(v["w_input"]))[None, :]
+        self.qp = LtvMpcQp(
+            N_X,
+            N_U,
+            self.N,
+            Q,
+            R,
+            (p.u_min - self.u0) / self.u_scale,
+            (p.u_max - self.u0) / self.u_scale,
+            soft_index=(I_U, I_PHI, I_THETA),
+            soft_scale=np.array([1.0, 0.05, 0.05]),
+            settings={"max_iter": int(v["qp_max_iter"])},
+        )
+        bank, pitch = float(v["bank_max"]), float(v["pitch_max"])
+        self.qp.set_soft_bounds(
+            np.array([float(v["speed_min"]), -bank, -pitch]), np.array([float(v["speed_max"]), bank, pitch])
+        )
+        self.guidance: WaypointGuidance | None = None
+        self.reset_state()
+
+    # --- construction -----------------------------------------------------------------------
+    @classmethod
+    def from_parameters(cls, values: dict[str, float | int | bool]) -> "MpcController":
+        """Validate FMU parameter values against the variable table and build the controller.
+
+        Missing names take the table's start value.
+
+        Raises
+        ------
+        ConfigError
+            Unknown name, non-finite value, value outside ``[min, max]`` of the table, or an
+            inconsistent mission; the message names the variable, the value and what is allowed.
+        """
+        full = {k: var.start for k, var in _PARAMS.items()}
+        for name, value in values.items():
+            if name not in _PARAMS:
+                raise ConfigError(f"unknown controller parameter {name!r}")
+            full[name] = value
+        for name, value in full.items():
+            var = _PARAMS[name]
+            try:
+                fv = float(value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{name} = {value!r}: not a number") from None
+            if not math.isfinite(fv):
+                raise ConfigError(f"{name} = {value!r}: must be finite")
+            if (var.min is not None and fv < var.min) or (var.max is not None and fv > var.max):
+                raise ConfigError(
+                    f"{name} = {value!r} {var.unit}: outside the allowed range [{var.min}, {var.max}]"
+                )
+            if var.type == "Integer" and fv != int(fv):
+                raise ConfigError(f"{name} = {value!r}: must be an integer")
+        if int(full["wp_count"]) > MAX_WAYPOINTS:
+            raise ConfigError(f"wp_count = {full['wp_count']}: at most {MAX_WAYPOINTS} waypoints")
+        return cls(full)
+
+    def _trim(self, speed: float) -> np.ndarray:
+        """Level-flight input of the controller's model at ``speed``, N and N m."""
+        u = self.u0.copy()
+        if self.model.drag:
+            p = self.airframe
+            u[0] += 0.5 * p.rho * speed * speed * p.CdA_x
+        return u
+
+    def reset_state(self) -> None:
+        """Forget the plan, the estimator and the mission progress (fresh instance)."""
+        self.plan_X: np.ndarray | None = None  # (N+1, 12), positions relative to plan_p0
+        self.plan_U: np.ndarray | None = None  # (N, 6) scaled du
+        self.plan_p0 = np.zeros(3)
+        self.plan_age = 0  # samples since the plan was computed
+        self.d_hat = np.zeros(N_U)  # input-equivalent disturbance, N and N m
+        self.x1_pred: np.ndarray | None = None  # absolute one-step prediction
+        self.guidance = None
+
+    def trim_output(self) -> StepResult:
+        """Output before the first sample: trim level flight at the commanded speed."""
+        return StepResult(u=np.clip(self.u_trim, self.airframe.u_min, self.airframe.u_max))
+
+    # --- state save / restore ---------------------------------------------------------------
+    def get_state(self) -> dict:
+        """All hidden state, JSON-serialisable."""
+        return {
+            "plan_X": None if self.plan_X is None else self.plan_X.tolist(),
+            "plan_U": None if self.plan_U is None else self.plan_U.tolist(),
+            "plan_p0": self.plan_p0.tolist(),
+            "plan_age": self.plan_age,
+            "d_hat": self.d_hat.tolist(),
+            "x1_pred": None if self.x1_pred is None else self.x1_pred.tolist(),
+            "guidance": None if self.guidance is None else self.guidance.get_state(),
+        }
+
+    def set_state(self, s: dict) -> None:
+        """Restore :meth:`get_state`."""
+        self.plan_X = None if s["plan_X"] is None else np.asarray(s["plan_X"], float)
+        self.plan_U = None if s["plan_U"] is None else np.asarray(s["plan_U"], float)
+        self.plan_p0 = np.asarray(s["plan_p0"], float)
+        self.plan_age = int(s["plan_age"])
+        self.d_hat = np.asarray(s["d_hat"], float)
+        self.x1_pred = None if s["x1_pred"] is None else np.asarray(s["x1_pred"], float)
+        if s["guidance"] is None:
+            self.guidance = None
+        else:
+            self.guidance = WaypointGuidance(self.waypoints, self.guid_cfg, np.zeros(3), 0.0)
+            self.guidance.set_state(s["guidance"])
+
+    # --- the sample -------------------------------------------------------------------------
+    def step(self, t: float, x: np.ndarray) -> StepResult:
+        """One controller sample at time ``t`` (s) with the measured state ``x`` (12,)."""
+        t_start = time.perf_counter()
+        x = np.asarray(x, float)
+        if x.shape != (N_X,) or not np.all(np.isfinite(x)):
+            res = self._fallback(bad_input=True)
+            bad = [] if x.shape != (N_X,) else [i for i in range(N_X) if not np.isfinite(x[i])]
+            from plant.state import STATE_NAMES
+
+            res.messages.append(
+                f"t = {t:.3f} s: non-finite input(s) {[STATE_NAMES[i] for i in bad]}: "
+                f"{STATUS_CODES[res.status]}"
+            )
+            res.step_time = time.perf_counter() - t_start
+            return res
+        if self.guidance is None:
+            self.guidance = WaypointGuidance(self.waypoints, self.guid_cfg, x[POS], float(x[I_PSI]))
+        g = self.guidance
+        self._update_disturbance(x)
+        g.update(x[POS])
+        R_nb = rotation_nb(*x[EUL])
+        psi_cmd, z_target, xtrack = g.commands(x[POS], R_nb @ x[VEL], float(x[I_PSI]))
+
+        # Everything in the QP is relative to the current horizontal position.
+        x0 = x.copy()
+        x0[0:2] = 0.0
+        ref = self.guidance.references(x0, psi_cmd, z_target, self.tau)
+        u_ref = np.tile((self.u_trim - self.u0 - self.d_hat) / self.u_scale, (self.N, 1))
+        # Coordinated-turn load factor on the normal force reference.
+        u_ref[:, 2] = (
+            -self.airframe.mass * self.airframe.g * np.cos(ref[:, I_THETA]) / np.cos(ref[:, I_PHI])
+            - self.u0[2] - self.d_hat[2]
+        ) / self.u_scale[2]
+
+        warm_X, warm_U = self._shifted_plan(x0)
+        n_pass = 2 if warm_X is None else 1  # a cold start linearises once more along its own plan
+        for _ in range(n_pass):
+            if self.mode == 1 and warm_X is not None:
+                lin = warm_X[:-1]  # row 0 is x0
+            else:
+                lin = np.tile(x0, (self.N, 1))
+            Ad, Bd = zoh(self.model.A(lin), self.B_scaled, self.dt)
+            e = np.einsum("kij,j->ki", Bd, self.d_hat / self.u_scale)
+            qp_res = self.qp.solve(Ad, Bd, e, x0, ref, u_ref, warm_U, None if warm_X is None else warm_X[1:])
+            if qp_res.ok:
+                warm_X, warm_U = qp_res.X, qp_res.U
+        out = StepResult(
+            u=np.zeros(N_U),
+            iterations=qp_res.iterations,
+            solve_time=qp_res.solve_time,
+            wp_index=g.index,
+            mission_complete=g.complete,
+            cross_track_error=xtrack,
+            heading_ref=float(wrap_angle(psi_cmd)),
+            altitude_ref=-z_target,
+        )
+        if qp_res.ok:
+            out.status = STATUS_SOLVED if qp_res.status_val == 1 else STATUS_INACCURATE
+            self.plan_X, self.plan_U = qp_res.X, qp_res.U
+            self.plan_p0 = x[POS].copy()
+            self.plan_p0[2] = 0.0
+            self.plan_age = 0
+            du = qp_res.U[0] * self.u_scale
+            out.u = np.clip(self.u0 + du, self.airframe.u_min, self.airframe.u_max)
+            x1 = Ad[0] @ x0 + Bd[0] @ (qp_res.U[0] + self.d_hat / self.u_scale)
+            x1[0:2] += x[0:2]
+            self.x1_pred = x1
+            out.plan = self._absolute_plan()
+        else:
+            fb = self._fallback(bad_input=False)
+            out.u, out.status = fb.u, fb.status
+            out.messages.append(f"t = {t:.3f} s: QP {qp_res.status} after {qp_res.iterations} iterations: "
+                                f"{STATUS_CODES[out.status]}")
+        out.step_time = time.perf_counter() - t_start
+        return out
+
+    # --- helpers ----------------------------------------------------------------------------
+    def _absolute_plan(self) -> np.ndarray:
+        X = self.plan_X.copy()
+        X[:, POS] += self.plan_p0
+        return X
+
+    def _shifted_plan(self, x0_rel: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The previous plan advanced by one sample, re-based on the current state."""
+        if self.plan_X is None or self.plan_age != 0:
+            return None, None
+        i, w = self._sh_i, self._sh_w[:, None]
+        X = (1.0 - w) * self.plan_X[i] + w * self.plan_X[i + 1]
+        U = self.plan_U[self._sh_u]
+        # Re-base positions on the new measurement and keep the heading continuous.
+        X[:, 0:2] -= X[0, 0:2]
+        X[:, I_PSI] += 2 * np.pi * np.round((x0_rel[I_PSI] - X[0, I_PSI]) / (2 * np.pi))
+        X[0] = x0_rel
+        return X, U
+
+    def _update_disturbance(self, x: np.ndarray) -> None:
+        """Offset-free estimate: constant input offset explaining the one-step error."""
+        if self.x1_pred is None or self.dist_gain <= 0.0:
+            return
+        err = x - self.x1_pred
+        p = self.airframe
+        acc = np.concatenate([err[VEL] * p.mass, err[RATE] * np.array([p.J_xx, p.J_yy, p.J_zz])]) / self.Ts
+        self.d_hat = np.clip(self.d_hat + self.dist_gain * acc, -0.5 * self.u_scale, 0.5 * self.u_scale)
+        self.x1_pred = None
+
+    def _fallback(self, bad_input: bool) -> StepResult:
+        """Safe command: the shifted previous plan, else trim level flight."""
+        self.x1_pred = None
+        p = self.airframe
+        if self.plan_U is not None and self.plan_age + 1 < self.N:
+            self.plan_age += 1
+            k = int(np.searchsorted(self._tau_all, self.plan_age * self.Ts + 1e-9, side="right") - 1)
+            u = np.clip(self.u0 + self.plan_U[min(k, self.N - 1)] * self.u_scale, p.u_min, p.u_max)
+            status = STATUS_BAD_INPUT_PLAN if bad_input else STATUS_PLAN
+        else:
+            self.plan_X = self.plan_U = None
+            u = np.clip(self.u_trim, p.u_min, p.u_max)
+            status = STATUS_BAD_INPUT_TRIM if bad_input else STATUS_TRIM
+        g = self.guidance
+        return StepResult(
+            u=u,
+            status=status,
+            wp_index=0 if g is None else g.index,
+            mission_complete=False if g is None else g.complete,
+        )

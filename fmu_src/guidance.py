@@ -1,0 +1,207 @@
+"""Waypoint guidance: leg switching, line-of-sight course, and the MPC references.
+
+The guidance follows the legs of a mission (the first leg starts where the
+aircraft was at initialisation). It switches to the next waypoint when the
+aircraft is within the acceptance radius (horizontally) or has passed the plane
+through the waypoint normal to the leg. The lateral law is a line-of-sight law
+``chi_cmd = chi_leg - atan(e / L)`` on the cross-track error ``e`` (right of
+the leg positive), corrected for the crab angle so that the course, not the
+heading, follows the leg. Altitude targets the active waypoint's altitude, so
+between waypoints of equal altitude it is held.
+
+Over the prediction grid the references are closed-form, rate-limited first-order
+responses towards the commands (no loop over the horizon).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from plant.state import I_PHI, I_PSI, I_THETA, I_U, I_ZD, N_X, RATE
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap an angle to (-pi, pi], rad."""
+    return np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class GuidanceConfig:
+    """Guidance settings (SI units).
+
+    Attributes
+    ----------
+    speed_cmd : float
+        Commanded speed over ground, m/s.
+    acceptance_radius : float
+        Horizontal arrival radius, m.
+    los_distance : float
+        Line-of-sight look-ahead distance ``L``, m.
+    bank_turn : float
+        Bank angle of the reference turns, rad.
+    climb_angle_max : float
+        Largest flight-path angle of the altitude reference, rad.
+    g : float
+        Gravity, m/s^2.
+    heading_gain, altitude_gain : float
+        Bandwidth of the first-order reference responses, 1/s.
+    """
+
+    speed_cmd: float
+    acceptance_radius: float
+    los_distance: float
+    bank_turn: float
+    climb_angle_max: float
+    g: float
+    heading_gain: float = 0.4
+    altitude_gain: float = 0.08
+
+
+def rate_limited_response(delta: np.ndarray, tau: np.ndarray, gain: float, rate_max: float) -> tuple:
+    """Closed-form response of ``y' = clip(gain (delta - y), -rate_max, rate_max)``, ``y(0) = 0``.
+
+    Parameters
+    ----------
+    delta : float
+        Step to follow.
+    tau : numpy.ndarray, shape (K,)
+        Times after now, s.
+
+    Returns
+    -------
+    (y, y_dot) : tuple of numpy.ndarray, shape (K,)
+    """
+    mag = abs(float(delta))
+    sign = 1.0 if delta >= 0 else -1.0
+    knee = rate_max / gain  # error below which the response is linear
+    t_sw = max(0.0, (mag - knee) / rate_max)
+    err_sw = min(mag, knee)
+    lin = tau < t_sw
+    err = np.where(lin, mag - rate_max * tau, err_sw * np.exp(-gain * (tau - t_sw)))
+    rate = np.where(lin, rate_max, gain * err)
+    return sign * (mag - err), sign * rate
+
+
+class WaypointGuidance:
+    """Mission state machine and reference generator.
+
+    Parameters
+    ----------
+    waypoints_n : numpy.ndarray, shape (M, 3)
+        Waypoints, NED, m. ``M = 0`` holds the initial heading and altitude.
+    cfg : GuidanceConfig
+    start_n : numpy.ndarray, shape (3,)
+        Where the first leg starts (the initial position), NED, m.
+    heading0 : float
+        Initial heading, used as the course when there is no mission, rad.
+    """
+
+    def __init__(self, waypoints_n: np.ndarray, cfg: GuidanceConfig, start_n: np.ndarray, heading0: float) -> None:
+        self.wp = np.asarray(waypoints_n, float).reshape(-1, 3)
+        self.cfg = cfg
+        self.index = 0
+        self.leg_start = np.asarray(start_n, float).copy()
+        self.complete = len(self.wp) == 0
+        self.final_course = float(heading0)
+        self.final_z = float(start_n[2])
+        if len(self.wp):
+            self._set_final_from_last_leg()
+
+    def _set_final_from_last_leg(self) -> None:
+        a = self.wp[-2] if len(self.wp) > 1 else self.leg_start
+        d = self.wp[-1] - a
+        self.final_course = float(np.arctan2(d[1], d[0]))
+        self.final_z = float(self.wp[-1, 2])
+
+    # --- state for FMU save/restore ---------------------------------------------------------
+    def get_state(self) -> dict:
+        """Hidden state, JSON-serialisable."""
+        return {"index": self.index, "leg_start": self.leg_start.tolist(), "complete": self.complete}
+
+    def set_state(self, s: dict) -> None:
+        """Restore :meth:`get_state`."""
+        self.index = int(s["index"])
+        self.leg_start = np.asarray(s["leg_start"], float)
+        self.complete = bool(s["complete"])
+
+    # --- guidance ---------------------------------------------------------------------------
+    def update(self, p_n: np.ndarray) -> None:
+        """Advance the waypoint index for the position ``p_n`` (NED, m)."""
+        while not self.complete:
+            wp = self.wp[self.index]
+            leg = wp[:2] - self.leg_start[:2]
+            rel = p_n[:2] - wp[:2]
+            arrived = float(np.hypot(*rel)) <= self.cfg.acceptance_radius
+            passed = float(rel @ leg) >= 0.0
+            if not (arrived or passed):
+                break
+            self.leg_start = wp.copy()
+            self.index += 1
+            if self.index >= len(self.wp):
+                self.complete = True
+
+    def commands(self, p_n: np.ndarray, v_n: np.ndarray, psi: float) -> tuple[float, float, float]:
+        """Heading command, target down-position and cross-track error.
+
+        Returns
+        -------
+        psi_cmd : float
+            Heading command, rad (wrapped).
+        z_target : float
+            Target NED down position, m.
+        cross_track : float
+            Signed distance right of the active leg, m (0 when the mission is complete).
+        """
+        if self.complete:
+            chi_cmd, z_t, e = self.final_course, self.final_z, 0.0
+        else:
+            wp = self.wp[self.index]
+            leg = wp[:2] - self.leg_start[:2]
+            t = leg / max(float(np.hypot(*leg)), 1e-9)
+            rel = p_n[:2] - self.leg_start[:2]
+            e = float(rel[0] * -t[1] + rel[1] * t[0])
+            chi_cmd = float(np.arctan2(t[1], t[0]) - np.arctan(e / self.cfg.los_distance))
+            z_t = float(wp[2])
+        ground = float(np.hypot(v_n[0], v_n[1]))
+        crab = float(wrap_angle(np.arctan2(v_n[1], v_n[0]) - psi)) if ground > 1.0 else 0.0
+        crab = float(np.clip(crab, -0.5, 0.5))
+        return float(wrap_angle(chi_cmd - crab)), z_t, e
+
+    def references(self, x0: np.ndarray, psi_cmd: float, z_target: float, tau: np.ndarray) -> np.ndarray:
+        """State references at the prediction nodes.
+
+        Parameters
+        ----------
+        x0 : numpy.ndarray, shape (12,)
+            Current state; ``x0[psi]`` is the heading the references start from.
+        psi_cmd, z_target : float
+            From :meth:`commands`.
+        tau : numpy.ndarray, shape (K,)
+            Node times after now, s.
+
+        Returns
+        -------
+        numpy.ndarray, shape (K, 12)
+            References; heading unwrapped around ``x0[psi]``, ``p_n_z`` absolute, the
+            horizontal position entries are zero (not tracked).
+        """
+        c = self.cfg
+        V = c.speed_cmd
+        r_max = c.g * np.tan(c.bank_turn) / V
+        dpsi, psi_dot = rate_limited_response(float(wrap_angle(psi_cmd - x0[I_PSI])), tau, c.heading_gain, r_max)
+        climb_rate = V * np.sin(c.climb_angle_max)
+        dz, z_dot = rate_limited_response(z_target - x0[I_ZD], tau, c.altitude_gain, climb_rate)
+        ref = np.zeros((len(tau), N_X))
+        ref[:, I_ZD] = x0[I_ZD] + dz
+        ref[:, I_U] = V
+        phi = np.arctan(psi_dot * V / c.g)
+        theta = np.arcsin(np.clip(-z_dot / V, -1.0, 1.0))
+        ref[:, I_PHI] = phi
+        ref[:, I_THETA] = theta
+        ref[:, I_PSI] = x0[I_PSI] + dpsi
+        # Body rates of a coordinated turn at the reference turn rate.
+        ref[:, RATE.start + 1] = psi_dot * np.sin(phi) * np.cos(theta)
+        ref[:, RATE.start + 2] = psi_dot * np.cos(phi) * np.cos(theta)
+        return ref

@@ -1,0 +1,300 @@
+"""Sparse LTV-MPC quadratic program on OSQP: set up once, then value updates only.
+
+Decision vector ``z = [x_1 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N]`` with ``u`` the
+(scaled) input deviation the MPC solves for and ``s_j >= 0`` one slack per node
+that softens the state bounds of that node. The problem::
+
+    min  sum_j (x_j - r_j)' Q_j (x_j - r_j) + (x_N - r_N)' P_N (x_N - r_N)
+         + sum_j (u_j - ur_j)' R_j (u_j - ur_j) + sum_j (w_s s_j^2 + l_s s_j)
+    s.t. x_{j+1} = Ad_j x_j + Bd_j u_j + e_j                (x_0 given)
+         u_lo <= u_j <= u_hi
+         lo_k - sc_k s_j <= x_j[k] <= hi_k + sc_k s_j      (soft state bounds)
+         s_j >= 0
+
+The sparsity pattern of every matrix is fixed at construction; a solve only
+writes values (``Ad``, ``Bd``, references, bounds) into preallocated arrays through
+precomputed index maps, then calls OSQP ``update`` and ``solve`` with the shifted
+previous solution as warm start.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+_OSQP_INF = 1e30
+
+
+@dataclass
+class QpResult:
+    """Outcome of one QP solve.
+
+    Attributes
+    ----------
+    status : str
+        OSQP status text.
+    status_val : int
+        OSQP status code (1 solved, 2 solved inaccurate, ...).
+    ok : bool
+        A usable solution (solved, or solved inaccurately / max-iter with a finite
+        primal that satisfies the dynamics).
+    X : numpy.ndarray, shape (N + 1, n_x)
+        Predicted states including ``x_0``.
+    U : numpy.ndarray, shape (N, n_u)
+        Decision inputs.
+    slack : numpy.ndarray, shape (N,)
+    iterations : int
+    solve_time : float
+        OSQP's own solve time, s.
+    """
+
+    status: str
+    status_val: int
+    ok: bool
+    X: np.ndarray
+    U: np.ndarray
+    slack: np.ndarray
+    iterations: int
+    solve_time: float
+
+
+class LtvMpcQp:
+    """Condensing-free LTV-MPC QP with a fixed sparsity pattern.
+
+    Parameters
+    ----------
+    n_x, n_u, N : int
+        State and input sizes, horizon steps.
+    Q : numpy.ndarray, shape (N, n_x)
+        Diagonal state weights of nodes 1..N.
+    R : numpy.ndarray, shape (N, n_u)
+        Diagonal input weights of nodes 0..N-1.
+    u_lo, u_hi : numpy.ndarray, shape (n_u,)
+        Input bounds (``-inf``/``inf`` allowed).
+    P_N : numpy.ndarray, shape (n_x, n_x), optional
+        Full terminal weight replacing ``diag(Q[N-1])``.
+    soft_index : sequence of int
+        State components with soft bounds (may be empty).
+    soft_scale : numpy.ndarray, shape (len(soft_index),)
+        Units of one slack unit for each softened component.
+    slack_weight : tuple of float
+        ``(quadratic, linear)`` slack penalty.
+    settings : dict
+        Extra OSQP settings.
+    """
+
+    def __init__(
+        self,
+        n_x: int,
+        n_u: int,
+        N: int,
+        Q: np.ndarray,
+        R: np.ndarray,
+        u_lo: np.ndarray,
+        u_hi: np.ndarray,
+        P_N: np.ndarray | None = None,
+        soft_index: tuple[int, ...] = (),
+        soft_scale: np.ndarray | None = None,
+        slack_weight: tuple[float, float] = (1e4, 1e3),
+        settings: dict | None = None,
+    ) -> None:
+        self.n_x, self.n_u, self.N = n_x, n_u, N
+        self.soft_index = np.asarray(soft_index, int)
+        n_soft = len(self.soft_index)
+        self.soft_scale = np.ones(n_soft) if soft_scale is None else np.asarray(soft_scale, float)
+        nX, nU = N * n_x, N * n_u
+        self.ix, self.iu, self.isl = 0, nX, nX + nU
+        self.n_z = nX + nU + N
+
+        # --- cost: P is constant, q is updated ------------------------------------------------
+        Qd = np.asarray(Q, float).reshape(N, n_x)
+        Rd = np.asarray(R, float).reshape(N, n_u)
+        self._Q = Qd.copy()
+        self._R = Rd.copy()
+        P_blocks = [sp.diags(Qd[:-1].ravel())] if N > 1 else []
+        self._P_N = np.diag(Qd[-1]) if P_N is None else np.asarray(P_N, float)
+        P_blocks.append(sp.csc_matrix(self._P_N))
+        P_blocks.append(sp.diags(Rd.ravel()))
+        P_blocks.append(sp.diags(np.full(N, slack_weight[0])))
+        P = sp.block_diag(P_blocks, format="csc")
+        P = sp.triu(P, format="csc")
+        self._slack_lin = slack_weight[1]
+
+        # --- constraints: build the pattern with unique ids, then map the ids -----------------
+        rows, cols, vals = [], [], []
+        # Dynamics rows j*n_x .. : x_{j+1} - Ad_j x_j - Bd_j u_j = e_j
+        r_dyn = 0
+        dense_x = np.arange(n_x)
+        dense_u = np.arange(n_u)
+        ids_A = np.zeros((N, n_x, n_x), int)  # ids of -Ad_j entries (j >= 1)
+        ids_B = np.zeros((N, n_x, n_u), int)
+        next_id = 1
+
+        def add(r, c, v):
+            rows.append(np.ravel(r))
+            cols.append(np.ravel(c))
+            vals.append(np.ravel(v))
+
+        for j in range(N):
+            rr = r_dyn + j * n_x + dense_x
+            add(rr, self.ix + j * n_x + dense_x, np.ones(n_x))  # +I on x_{j+1}
+            if j >= 1:
+                R_, C_ = np.meshgrid(rr, self.ix + (j - 1) * n_x + dense_x, indexing="ij")
+                ids = next_id + np.arange(n_x * n_x).reshape(n_x, n_x)
+                next_id += n_x * n_x
+                ids_A[j] = ids
+                add(R_, C_, -ids)
+            R_, C_ = np.meshgrid(rr, self.iu + j * n_u + dense_u, indexing="ij")
+            ids = next_id + np.arange(n_x * n_u).reshape(n_x, n_u)
+            next_id += n_x * n_u
+            ids_B[j] = ids
+            add(R_, C_, -ids)
+        r = N * n_x
+        self.r_dyn = (0, r)
+        # Input bounds.
+        add(r + np.arange(nU), self.iu + np.arange(nU), np.ones(nU))
+        self.r_u = (r, r + nU)
+        r += nU
+        # Soft state bounds: upper rows (x - sc s <= hi) then lower rows (x + sc s >= lo).
+        self.r_soft = (r, r + 2 * N * n_soft)
+        for j in range(N):
+            for k, (idx, sc) in enumerate(zip(self.soft_index, self.soft_scale)):
+                ru = r + 2 * (j * n_soft + k)
+                add([ru, ru], [self.ix + j * n_x + idx, self.isl + j], [1.0, -sc])
+                add([ru + 1, ru + 1], [self.ix + j * n_x + idx, self.isl + j], [1.0, sc])
+        r += 2 * N * n_soft
+        # Slack non-negativity.
+        add(r + np.arange(N), self.isl + np.arange(N), np.ones(N))
+        self.r_slack = (r, r + N)
+        r += N
+        self.n_c = r
+
+        rows_, cols_, vals_ = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        # Mark placeholder ids with a large offset so that they survive as nonzeros.
+        is_id = vals_ < 0
+        tag = np.where(is_id, -vals_, 0).astype(int)
+        data0 = np.where(is_id, 1.0, vals_)
+        A = sp.csc_matrix((data0, (rows_, cols_)), shape=(self.n_c, self.n_z))
+        A_tag = sp.csc_matrix((tag.astype(float) + 0.5, (rows_, cols_)), shape=(self.n_c, self.n_z))
+        A.sort_indices()
+        A_tag.sort_indices()
+        assert np.array_equal(A.indices, A_tag.indices) and np.array_equal(A.indptr, A_tag.indptr)
+        id_of_pos = np.floor(A_tag.data).astype(int)
+        pos_of_id = np.zeros(next_id, int)
+        pos_of_id[id_of_pos[id_of_pos > 0]] = np.nonzero(id_of_pos > 0)[0]
+        self._pos_A = pos_of_id[ids_A[1:]] if N > 1 else np.zeros((0, n_x, n_x), int)
+        self._pos_B = pos_of_id[ids_B]
+        # The placeholders stay 1.0 in the set-up matrix so that no structural entry is
+        # an explicit zero that a conversion could drop; solve() overwrites them.
+        self._Ax = A.data.copy()
+
+        self._q = np.zeros(self.n_z)
+        self._q[self.isl :] = self._slack_lin
+        self._l = np.full(self.n_c, -_OSQP_INF)
+        self._u = np.full(self.n_c, _OSQP_INF)
+        self._l[self.r_u[0] : self.r_u[1]] = np.tile(np.maximum(u_lo, -_OSQP_INF), N)
+        self._u[self.r_u[0] : self.r_u[1]] = np.tile(np.minimum(u_hi, _OSQP_INF), N)
+        self._l[self.r_slack[0] : self.r_slack[1]] = 0.0
+
+        opts = dict(
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            eps_abs=1e-4,
+            eps_rel=1e-4,
+            max_iter=400,
+            adaptive_rho=True,
+            check_termination=10,
+        )
+        opts.update(settings or {})
+        self.solver = osqp.OSQP()
+        self.solver.setup(P, self._q, A, self._l, self._u, **opts)
+        self._z_warm: np.ndarray | None = None
+
+    def set_soft_bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Set the soft state bounds, arrays of shape (len(soft_index),) or (N, len(soft_index))."""
+        n_soft = len(self.soft_index)
+        lo = np.broadcast_to(lo, (self.N, n_soft))
+        hi = np.broadcast_to(hi, (self.N, n_soft))
+        a, _ = self.r_soft
+        self._u[a : a + 2 * self.N * n_soft : 2] = hi.ravel()
+        self._l[a + 1 : a + 2 * self.N * n_soft : 2] = lo.ravel()
+
+    def solve(
+        self,
+        Ad: np.ndarray,
+        Bd: np.ndarray,
+        e: np.ndarray,
+        x0: np.ndarray,
+        x_ref: np.ndarray,
+        u_ref: np.ndarray,
+        warm_U: np.ndarray | None = None,
+        warm_X: np.ndarray | None = None,
+    ) -> QpResult:
+        """Write the values of one sample and solve.
+
+        Parameters
+        ----------
+        Ad : numpy.ndarray, shape (N, n_x, n_x)
+        Bd : numpy.ndarray, shape (N, n_x, n_u)
+        e : numpy.ndarray, shape (N, n_x)
+            Affine term of each step.
+        x0 : numpy.ndarray, shape (n_x,)
+        x_ref : numpy.ndarray, shape (N, n_x)
+            References of nodes 1..N.
+        u_ref : numpy.ndarray, shape (N, n_u)
+        warm_U, warm_X : numpy.ndarray, optional
+            Primal warm start (shifted previous plan), shapes (N, n_u) and (N, n_x).
+        """
+        N, n_x, n_u = self.N, self.n_x, self.n_u
+        self._Ax[self._pos_A] = -Ad[1:]
+        self._Ax[self._pos_B] = -Bd
+        rhs = e.copy()
+        rhs[0] += Ad[0] @ x0
+        a, b = self.r_dyn
+        self._l[a:b] = rhs.ravel()
+        self._u[a:b] = rhs.ravel()
+        qx = -(self._Q * x_ref)
+        qx[-1] = -(self._P_N @ x_ref[-1])
+        self._q[self.ix : self.iu] = qx.ravel()
+        self._q[self.iu : self.isl] = -(self._R * u_ref).ravel()
+        self.solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+        if warm_U is not None and warm_X is not None:
+            z = np.zeros(self.n_z)
+            z[self.ix : self.iu] = warm_X.ravel()
+            z[self.iu : self.isl] = warm_U.ravel()
+            self.solver.warm_start(x=z)
+        res = self.solver.solve(raise_error=False)
+        info = res.info
+        z = np.asarray(res.x)
+        status_val = int(info.status_val)
+        finite = z.size == self.n_z and bool(np.all(np.isfinite(z)))
+        ok = finite and status_val in (1, 2, 7, 8)  # solved, inaccurate, max-iter, time-limit
+        if ok and status_val in (7, 8):
+            # An unconverged ADMM iterate is used only if it satisfies the dynamics.
+            Az = self._eval_dyn_residual(z, rhs)
+            ok = Az < 1e-2
+        if not finite:
+            z = np.zeros(self.n_z)
+        X = np.empty((N + 1, n_x))
+        X[0] = x0
+        X[1:] = z[self.ix : self.iu].reshape(N, n_x)
+        return QpResult(
+            status=str(info.status),
+            status_val=status_val,
+            ok=ok,
+            X=X,
+            U=z[self.iu : self.isl].reshape(N, n_u),
+            slack=z[self.isl :],
+            iterations=int(info.iter),
+            solve_time=float(info.solve_time),
+        )
+
+    def _eval_dyn_residual(self, z: np.ndarray, rhs: np.ndarray) -> float:
+        """Max violation of the dynamics rows for a primal ``z``."""
+        A = self.solver._derivative_cache["A"]
+        a, b = self.r_dyn
+        return float(np.max(np.abs(A[a:b] @ z - rhs.ravel())))
