@@ -1,0 +1,1 @@
+"""Co-simulation master on fmpy, scenario files, metrics, plots and the CLI."""

@@ -1,0 +1,113 @@
+"""The ``uavmpc`` console script: ``build``, ``run`` and friends."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from orchestrator.scenario import ScenarioError, load_scenario, shipped_scenarios
+
+
+def ensure_fmus(dist: Path, quiet: bool = False) -> dict[str, Path]:
+    """Build the FMUs into ``dist`` if they are missing or older than the sources."""
+    from fmu_src.build import SPECS, build_fmus, fmu_is_stale
+
+    paths = {k: dist / spec.fmu_name for k, spec in SPECS.items()}
+    stale = [k for k, p in paths.items() if fmu_is_stale(p)]
+    if stale:
+        if not quiet:
+            print(f"building {', '.join(paths[k].name for k in stale)} into {dist}/ ...", file=sys.stderr)
+        build_fmus(dist, stale)
+    return paths
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Co-simulate one scenario, print the summary, write results and plots."""
+    from orchestrator.master import MasterError, run, write_results
+    from orchestrator.metrics import format_summary, run_metrics, write_metrics
+
+    try:
+        scn = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(f"uavmpc run: error: {exc}", file=sys.stderr)
+        return 2
+    if args.plant:
+        scn.simulation.plant = args.plant
+    if args.ordering:
+        scn.simulation.ordering = args.ordering
+    if args.stop_time is not None:
+        scn.simulation.stop_time = args.stop_time
+    fmus = ensure_fmus(args.dist)
+    out = args.out / scn.name
+    print(f"co-simulating '{scn.name}' ({scn.simulation.ordering}, plant: {scn.simulation.plant}) ...", file=sys.stderr)
+    try:
+        result = run(scn, fmus["controller"], fmus["plant"], progress=not args.quiet)
+    except MasterError as exc:
+        print(f"uavmpc run: error: {exc}", file=sys.stderr)
+        return 1
+    metrics = run_metrics(result)
+    files = write_results(result, out)
+    files.append(write_metrics(metrics, out / "metrics.json"))
+    if not args.no_plots:
+        from orchestrator.plots import plot_run
+
+        files += plot_run(result, out)
+    print(format_summary(metrics))
+    print(f"results written to {out}/: " + ", ".join(p.name for p in files))
+    return 0
+
+
+def cmd_build(argv: Sequence[str]) -> int:
+    """Same job as ``build_fmu.py``."""
+    from fmu_src.build import main
+
+    return main(list(argv), prog="uavmpc build")
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    """List the shipped scenarios."""
+    for name, path in sorted(shipped_scenarios().items()):
+        try:
+            desc = load_scenario(path).description
+        except ScenarioError as exc:
+            desc = f"INVALID: {exc}"
+        print(f"{name:24s} {desc}")
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    """Argument parser of ``uavmpc``."""
+    p = argparse.ArgumentParser(prog="uavmpc", description="SDC-MPC collision-avoidance controller for a 6-DoF UAV, "
+                                "as FMI 2.0 co-simulation FMUs, with an fmpy master.")
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("build", help="build the FMUs (same as build_fmu.py; see 'uavmpc build --help')", add_help=False)
+    r = sub.add_parser("run", help="co-simulate a scenario (default: the built-in default scenario)")
+    r.add_argument("scenario", nargs="?", default="default", help="shipped scenario name or TOML file (default: %(default)s)")
+    r.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: %(default)s/<scenario>)")
+    r.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale (default: %(default)s)")
+    r.add_argument("--plant", choices=("fmu", "python"), help="override the scenario's plant kind")
+    r.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), help="override the scenario's ordering")
+    r.add_argument("--stop-time", type=float, help="override the scenario's stop time, s")
+    r.add_argument("--no-plots", action="store_true", help="write no plots")
+    r.add_argument("--quiet", action="store_true", help="no progress output")
+    sub.add_parser("scenarios", help="list the shipped scenarios")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``uavmpc`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "build":
+        return cmd_build(argv[1:])
+    args = make_parser().parse_args(argv)
+    if args.command == "run":
+        return cmd_run(args)
+    if args.command == "scenarios":
+        return cmd_scenarios(args)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,345 @@
+"""Fixed-step co-simulation master on fmpy's ``FMU2Slave``.
+
+Each aircraft is a controller FMU and a plant (FMU or the plain Python model),
+connected by variable name: every controller input takes the plant output of the
+same name (the 12 states) and every plant input the controller output of the same
+name (the 6 force/moment commands).
+
+* Time is ``t_k = k h`` from an integer step counter (no accumulated rounding).
+* Ordering: Gauss-Seidel (controller, then plant, in the same step: no delay) or
+  Jacobi (all components step on the values of the previous communication point:
+  one step of delay).
+* Outputs are propagated at initialisation: the plant's initial state reaches the
+  controller inputs before the first step.
+* Any fmi2 status above warning ends the run with a :class:`MasterError` naming the
+  FMU, the call, the time and the status.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+)
+
+from fmu_src.variables import CONTROLLER_VARIABLES, PLANT_VARIABLES, FmuVar, by_causality
+from orchestrator.scenario import Scenario
+from plant.integrators import airspeed, plant_from_parameters
+
+_STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+
+class MasterError(RuntimeError):
+    """A co-simulation failed; the message names the FMU, the call, the time and the status."""
+
+
+@dataclass
+class LogRecord:
+    """A message an FMU sent to the FMI logger."""
+
+    instance: str
+    status: str
+    category: str
+    message: str
+
+
+class FmuComponent:
+    """One FMU instance driven through fmpy, with named inputs and outputs.
+
+    Parameters
+    ----------
+    fmu_path : Path
+    instance_name : str
+    parameters : dict
+        Parameter values by FMU variable name, set in initialisation mode.
+    table : tuple of FmuVar
+        The FMU's variable table (fixes which variables are inputs and outputs).
+    """
+
+    def __init__(self, fmu_path: Path, instance_name: str, parameters: dict, table: tuple[FmuVar, ...]) -> None:
+        self.name = instance_name
+        self.fmu_path = Path(fmu_path)
+        self.log: list[LogRecord] = []
+        md = read_model_description(str(self.fmu_path))
+        self._vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+        self._unzip = extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix=f"{instance_name}_"))
+        self.inputs = [v.name for v in by_causality(table, "input")]
+        self.outputs = [v.name for v in by_causality(table, "output")]
+        for n in self.inputs + self.outputs + list(parameters):
+            if n not in self._vr:
+                raise MasterError(f"{self.fmu_path.name}: has no variable {n!r}")
+        self._in_vr = [self._vr[n][0] for n in self.inputs]
+        self._out_groups = {}
+        for i, n in enumerate(self.outputs):
+            vr, typ = self._vr[n]
+            self._out_groups.setdefault(typ, ([], []))
+            self._out_groups[typ][0].append(i)
+            self._out_groups[typ][1].append(vr)
+        self._callbacks = self._make_callbacks()
+        self.fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=self._unzip,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=instance_name,
+        )
+        self._call("instantiate", 0.0, lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True))
+        self._call("setupExperiment", 0.0, lambda: self.fmu.setupExperiment(startTime=0.0))
+        self._call("enterInitializationMode", 0.0, self.fmu.enterInitializationMode)
+        for n, value in parameters.items():
+            vr, typ = self._vr[n]
+            setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Boolean": self.fmu.setBoolean}[typ]
+            cast = {"Real": float, "Integer": int, "Boolean": bool}[typ]
+            self._call(f"set{typ}({n})", 0.0, lambda s=setter, v=vr, x=cast(value): s([v], [x]))
+        self._call("exitInitializationMode", 0.0, self.fmu.exitInitializationMode)
+
+    def _make_callbacks(self) -> fmi2CallbackFunctions:
+        from fmpy import calloc, free
+        from fmpy.logging import addLoggerProxy
+
+        def logger(component, instance, status, category, message):
+            self.log.append(
+                LogRecord(instance.decode(), _STATUS[status] if 0 <= status < 6 else str(status),
+                          category.decode(), message.decode(errors="replace"))
+            )
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(ctypes.byref(cb))
+        return cb
+
+    def _call(self, what: str, t: float, fn):
+        try:
+            return fn()
+        except FMICallException as exc:
+            last = "; ".join(f"[{r.status}] {r.message}" for r in self.log[-3:])
+            raise MasterError(
+                f"{self.name} ({self.fmu_path.name}): fmi2{what[0].upper()}{what[1:]} at t = {t:.6g} s "
+                f"returned status {exc.status} ({_STATUS[exc.status] if 0 <= exc.status < 6 else '?'})"
+                + (f"; FMU log: {last}" if last else "")
+            ) from None
+        except Exception as exc:  # instantiate raises a plain Exception
+            raise MasterError(f"{self.name} ({self.fmu_path.name}): {what} at t = {t:.6g} s failed: {exc}") from None
+
+    def set_inputs(self, values: np.ndarray, t: float) -> None:
+        """Set all inputs, in the order of :attr:`inputs`."""
+        self._call("setReal", t, lambda: self.fmu.setReal(self._in_vr, [float(v) for v in values]))
+
+    def get_outputs(self, t: float) -> np.ndarray:
+        """All outputs as floats, in the order of :attr:`outputs`."""
+        out = np.empty(len(self.outputs))
+        for typ, (idx, vrs) in self._out_groups.items():
+            getter = {"Real": self.fmu.getReal, "Integer": self.fmu.getInteger, "Boolean": self.fmu.getBoolean}[typ]
+            out[idx] = self._call(f"get{typ}", t, lambda g=getter, v=vrs: g(v))
+        return out
+
+    def do_step(self, t: float, h: float) -> None:
+        """``fmi2DoStep`` from ``t`` over ``h``."""
+        self._call("doStep", t, lambda: self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h))
+
+    def close(self) -> None:
+        """Terminate, free and remove the unpacked FMU."""
+        try:
+            self.fmu.terminate()
+            self.fmu.freeInstance()
+        finally:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+
+
+class PythonPlantComponent:
+    """The plain Python plant with the same named interface as the plant FMU."""
+
+    def __init__(self, instance_name: str, parameters: dict) -> None:
+        self.name = instance_name
+        self.log: list[LogRecord] = []
+        self.inputs = [v.name for v in by_causality(PLANT_VARIABLES, "input")]
+        self.outputs = [v.name for v in by_causality(PLANT_VARIABLES, "output")]
+        try:
+            self.plant = plant_from_parameters(parameters)
+        except ValueError as exc:
+            raise MasterError(f"{instance_name} (Python plant): {exc}") from None
+        self._u = np.zeros(len(self.inputs))
+
+    def set_inputs(self, values: np.ndarray, t: float) -> None:
+        """Set the force/moment inputs (N, N m)."""
+        self._u = np.asarray(values, float)
+
+    def get_outputs(self, t: float) -> np.ndarray:
+        """The 12 states and the airspeed."""
+        return np.append(self.plant.x, airspeed(self.plant))
+
+    def do_step(self, t: float, h: float) -> None:
+        """Advance the plant by ``h`` s."""
+        self.plant.step(self._u, h)
+
+    def close(self) -> None:
+        """Nothing to free."""
+
+
+@dataclass
+class AircraftRecord:
+    """Recorded outputs of one aircraft, one row per communication point."""
+
+    name: str
+    plant_names: list[str]
+    controller_names: list[str]
+    plant: np.ndarray
+    controller: np.ndarray
+    controller_parameters: dict = field(default_factory=dict)
+    waypoints_ned: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    log: list[LogRecord] = field(default_factory=list)
+
+    def signal(self, name: str) -> np.ndarray:
+        """One recorded output by name, shape (n_points,)."""
+        if name in self.plant_names:
+            return self.plant[:, self.plant_names.index(name)]
+        return self.controller[:, self.controller_names.index(name)]
+
+
+@dataclass
+class RunResult:
+    """What a co-simulation produced."""
+
+    scenario: Scenario
+    time: np.ndarray
+    aircraft: list[AircraftRecord]
+    wall_time: float
+
+    @property
+    def real_time_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return float(self.time[-1] / self.wall_time) if self.wall_time > 0 else float("inf")
+
+
+def _connect(src: list[str], dst: list[str], what: str) -> np.ndarray:
+    """Index of each destination input among the source outputs, by name."""
+    missing = [n for n in dst if n not in src]
+    if missing:
+        raise MasterError(f"cannot connect {what}: inputs {missing} have no output of the same name")
+    return np.array([src.index(n) for n in dst])
+
+
+def run(
+    scenario: Scenario,
+    controller_fmu: Path,
+    plant_fmu: Path | None,
+    progress: bool = True,
+) -> RunResult:
+    """Co-simulate a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    controller_fmu, plant_fmu : Path
+        Built FMUs; ``plant_fmu`` may be None when the scenario uses the Python plant.
+    progress : bool
+        Print progress to stderr.
+    """
+    sim = scenario.simulation
+    h = sim.step
+    n_steps = int(round(sim.stop_time / h))
+    pairs = []
+    try:
+        for ac in scenario.aircraft:
+            ctrl = FmuComponent(controller_fmu, f"{ac.name}_controller", ac.controller_parameters(), CONTROLLER_VARIABLES)
+            if sim.plant == "fmu":
+                if plant_fmu is None:
+                    raise MasterError("scenario asks for the plant FMU but none was given")
+                plant = FmuComponent(plant_fmu, f"{ac.name}_plant", ac.plant_parameters(), PLANT_VARIABLES)
+            else:
+                plant = PythonPlantComponent(f"{ac.name}_plant", ac.plant_parameters())
+            pairs.append((ac, ctrl, plant))
+        wiring = [
+            (_connect(p.outputs, c.inputs, f"{p.name} -> {c.name}"), _connect(c.outputs, p.inputs, f"{c.name} -> {p.name}"))
+            for _, c, p in pairs
+        ]
+        rec_p = [np.empty((n_steps + 1, len(p.outputs))) for _, _, p in pairs]
+        rec_c = [np.empty((n_steps + 1, len(c.outputs))) for _, c, _ in pairs]
+        # Initial outputs, propagated so that the first step sees consistent inputs.
+        y_p = [p.get_outputs(0.0) for _, _, p in pairs]
+        y_c = [c.get_outputs(0.0) for _, c, _ in pairs]
+        for i in range(len(pairs)):
+            rec_p[i][0], rec_c[i][0] = y_p[i], y_c[i]
+        t_wall = time.perf_counter()
+        next_report = 0.1
+        for k in range(n_steps):
+            t = k * h
+            if sim.ordering == "gauss-seidel":
+                for i, (_, c, p) in enumerate(pairs):
+                    c.set_inputs(y_p[i][wiring[i][0]], t)
+                    c.do_step(t, h)
+                    y_c[i] = c.get_outputs(t + h)
+                    p.set_inputs(y_c[i][wiring[i][1]], t)
+                    p.do_step(t, h)
+                    y_p[i] = p.get_outputs(t + h)
+            else:  # Jacobi: every input from the previous communication point
+                for i, (_, c, p) in enumerate(pairs):
+                    c.set_inputs(y_p[i][wiring[i][0]], t)
+                    p.set_inputs(y_c[i][wiring[i][1]], t)
+                for i, (_, c, p) in enumerate(pairs):
+                    c.do_step(t, h)
+                    p.do_step(t, h)
+                for i, (_, c, p) in enumerate(pairs):
+                    y_c[i] = c.get_outputs(t + h)
+                    y_p[i] = p.get_outputs(t + h)
+            for i in range(len(pairs)):
+                rec_p[i][k + 1], rec_c[i][k + 1] = y_p[i], y_c[i]
+            if progress and (k + 1) / n_steps >= next_report:
+                rate = (k + 1) * h / max(time.perf_counter() - t_wall, 1e-9)
+                print(f"  {scenario.name}: t = {(k + 1) * h:7.1f} / {sim.stop_time:.1f} s  ({rate:5.1f}x real time)",
+                      file=sys.stderr)
+                next_report += 0.1
+        wall = time.perf_counter() - t_wall
+    finally:
+        for _, c, p in pairs:
+            c.close()
+            p.close()
+    records = [
+        AircraftRecord(
+            name=ac.name,
+            plant_names=p.outputs,
+            controller_names=c.outputs,
+            plant=rec_p[i],
+            controller=rec_c[i],
+            controller_parameters=ac.controller_parameters(),
+            waypoints_ned=np.array(ac.waypoints_ned, float).reshape(-1, 3),
+            log=c.log + p.log,
+        )
+        for i, (ac, c, p) in enumerate(pairs)
+    ]
+    return RunResult(scenario=scenario, time=np.arange(n_steps + 1) * h, aircraft=records, wall_time=wall)
+
+
+def write_results(result: RunResult, out_dir: Path) -> list[Path]:
+    """Record every output of every FMU to CSV (one file per aircraft) and one ``.npz``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    arrays = {"time": result.time}
+    for ac in result.aircraft:
+        names = ["time"] + ac.plant_names + ac.controller_names
+        data = np.column_stack([result.time, ac.plant, ac.controller])
+        path = out_dir / f"{ac.name}.csv"
+        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.9g")
+        written.append(path)
+        for n in ac.plant_names + ac.controller_names:
+            arrays[f"{ac.name}/{n}"] = ac.signal(n)
+        arrays[f"{ac.name}/waypoints_ned"] = ac.waypoints_ned
+    path = out_dir / "results.npz"
+    np.savez_compressed(path, **arrays)
+    written.append(path)
+    return written
