@@ -110,11 +110,13 @@ class FmuComponent:
         from fmpy import calloc, free
         from fmpy.logging import addLoggerProxy
 
+        def text(b: bytes | None) -> str:
+            return "" if b is None else b.decode(errors="replace")
+
         def logger(component, instance, status, category, message):
-            self.log.append(
-                LogRecord(instance.decode(), _STATUS[status] if 0 <= status < 6 else str(status),
-                          category.decode(), message.decode(errors="replace"))
-            )
+            # Runs inside a ctypes callback: it must never raise.
+            label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+            self.log.append(LogRecord(text(instance), label, text(category), text(message)))
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(logger)

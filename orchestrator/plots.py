@@ -58,12 +58,13 @@ def plot_run(result: RunResult, out_dir: Path) -> list[Path]:
     for ac in result.aircraft:
         p = _pos(ac)
         axs[0].plot(t, -p[:, 2], label=f"{ac.name} altitude")
-        axs[0].plot(t, ac.signal("altitude_ref"), "--", label=f"{ac.name} guidance target")
+        # Row 0 is the output before the first sample (no guidance yet).
+        axs[0].plot(t[1:], ac.signal("altitude_ref")[1:], "--", label=f"{ac.name} guidance target")
         speed = np.linalg.norm(np.column_stack([ac.signal(n) for n in ("v_b_x", "v_b_y", "v_b_z")]), axis=1)
         axs[1].plot(t, speed, label=ac.name)
         cmd = float(ac.controller_parameters.get("speed_cmd", 75.0))
         axs[2].plot(t, np.degrees(ac.signal("phi")), label=f"{ac.name} bank")
-        axs[2].plot(t, np.degrees(ac.signal("psi")), label=f"{ac.name} heading")
+        axs[2].plot(t, np.degrees(np.unwrap(ac.signal("psi"))), label=f"{ac.name} heading (unwrapped)")
     axs[1].axhline(cmd, color="k", lw=1, label="command")
     axs[1].axhspan(0.95 * cmd, 1.05 * cmd, color="g", alpha=0.1, label="±5 %")
     axs[0].set_ylabel("altitude [m]")
