@@ -74,6 +74,7 @@ class FmuComponent:
         self.name = instance_name
         self.fmu_path = Path(fmu_path)
         self.log: list[LogRecord] = []
+        self._worst_status = 0  # an instance that returned fmi2Fatal must not be called again
         md = read_model_description(str(self.fmu_path))
         self._vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
         self._unzip = extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix=f"{instance_name}_"))
@@ -96,15 +97,23 @@ class FmuComponent:
             modelIdentifier=md.coSimulation.modelIdentifier,
             instanceName=instance_name,
         )
-        self._call("instantiate", 0.0, lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True))
-        self._call("setupExperiment", 0.0, lambda: self.fmu.setupExperiment(startTime=0.0))
-        self._call("enterInitializationMode", 0.0, self.fmu.enterInitializationMode)
-        for n, value in parameters.items():
-            vr, typ = self._vr[n]
-            setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Boolean": self.fmu.setBoolean}[typ]
-            cast = {"Real": float, "Integer": int, "Boolean": bool}[typ]
-            self._call(f"set{typ}({n})", 0.0, lambda s=setter, v=vr, x=cast(value): s([v], [x]))
-        self._call("exitInitializationMode", 0.0, self.fmu.exitInitializationMode)
+        try:
+            self._call("instantiate", 0.0, lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True))
+        except MasterError:
+            shutil.rmtree(self._unzip, ignore_errors=True)
+            raise
+        try:
+            self._call("setupExperiment", 0.0, lambda: self.fmu.setupExperiment(startTime=0.0))
+            self._call("enterInitializationMode", 0.0, self.fmu.enterInitializationMode)
+            for n, value in parameters.items():
+                vr, typ = self._vr[n]
+                setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Boolean": self.fmu.setBoolean}[typ]
+                cast = {"Real": float, "Integer": int, "Boolean": bool}[typ]
+                self._call(f"set{typ}({n})", 0.0, lambda s=setter, v=vr, x=cast(value): s([v], [x]))
+            self._call("exitInitializationMode", 0.0, self.fmu.exitInitializationMode)
+        except MasterError:
+            self.close()
+            raise
 
     def _make_callbacks(self) -> fmi2CallbackFunctions:
         from fmpy import calloc, free
@@ -129,6 +138,7 @@ class FmuComponent:
         try:
             return fn()
         except FMICallException as exc:
+            self._worst_status = max(self._worst_status, int(exc.status))
             last = "; ".join(f"[{r.status}] {r.message}" for r in self.log[-3:])
             raise MasterError(
                 f"{self.name} ({self.fmu_path.name}): fmi2{what[0].upper()}{what[1:]} at t = {t:.6g} s "
@@ -155,10 +165,12 @@ class FmuComponent:
         self._call("doStep", t, lambda: self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h))
 
     def close(self) -> None:
-        """Terminate, free and remove the unpacked FMU."""
+        """Terminate and free the instance (as far as its state allows), remove the unpacked FMU."""
         try:
-            self.fmu.terminate()
-            self.fmu.freeInstance()
+            if self._worst_status <= 1:
+                self.fmu.terminate()
+            if self._worst_status <= 3:  # after fmi2Fatal even fmi2FreeInstance is not allowed
+                self.fmu.freeInstance()
         finally:
             shutil.rmtree(self._unzip, ignore_errors=True)
 

@@ -80,3 +80,36 @@ class RigidBodyPlant:
             s[6:10] /= np.linalg.norm(s[6:10])  # keep the quaternion on the unit sphere
         self.s = s
         return self.x
+
+
+def plant_from_parameters(values: dict[str, float]) -> RigidBodyPlant:
+    """Build the plant from named parameter values, as the plant FMU and the master do.
+
+    Names: the :class:`AirframeParams` fields, ``<state>_0`` for the initial state
+    (e.g. ``p_n_z_0``, ``v_b_x_0``), ``wind_n_x``/``wind_n_y``/``wind_n_z`` (m/s) and
+    ``max_substep`` (s). Missing names take their defaults (zero initial state, no wind).
+
+    Raises
+    ------
+    ValueError
+        Invalid airframe parameters (the message names the field).
+    """
+    from dataclasses import fields as _fields
+
+    from plant.state import STATE_NAMES
+
+    airframe = AirframeParams(**{f.name: float(values[f.name]) for f in _fields(AirframeParams) if f.name in values})
+    x0 = np.array([float(values.get(f"{n}_0", 0.0)) for n in STATE_NAMES])
+    wind = np.array([float(values.get(f"wind_n_{a}", 0.0)) for a in "xyz"])
+    return RigidBodyPlant(airframe, x0, wind_n=wind if np.any(wind) else None,
+                          max_substep=float(values.get("max_substep", 0.025)))
+
+
+def airspeed(plant: RigidBodyPlant) -> float:
+    """Magnitude of the air-relative velocity of a plant, m/s."""
+    from plant.dynamics import quat_to_rotation
+
+    v_b = plant.s[3:6]
+    if plant.wind_n is not None:
+        v_b = v_b - quat_to_rotation(plant.s[6:10]).T @ plant.wind_n
+    return float(np.sqrt(v_b @ v_b))

@@ -1,0 +1,225 @@
+"""pythonfmu co-simulation adapter of the MPC controller (:class:`fmu_src.controller.MpcController`).
+
+Wiring only: the variables come from :data:`fmu_src.variables.CONTROLLER_VARIABLES`, the
+controller from :mod:`fmu_src.controller`.
+
+Timing
+------
+The controller samples at ``sample_period`` ``Ts`` on the grid ``t_start + k Ts``
+(``t_start`` from ``fmi2SetupExperiment``). In ``do_step(t, h)`` it samples, with the
+inputs as they are at ``t``, whenever ``t`` has reached the next grid time (tolerance
+``1e-9 Ts``), and holds the outputs until the next sample: the outputs never depend
+directly on the inputs of the same instant. A communication step longer than ``Ts``
+samples once per step (warned once). Before the first sample the outputs are the
+controller's trim output.
+
+Errors
+------
+* Invalid parameters: the :class:`~fmu_src.controller.ConfigError` message is logged with
+  ``fmi2Error`` status and the error re-raised from ``exit_initialization_mode``, which
+  pythonfmu reports as ``fmi2Fatal`` (the return value of that method is ignored by its
+  C wrapper, so an exception is the only way to fail the call).
+* ``do_step`` never raises; the controller's own messages (solver failure, non-finite
+  input) go to the FMI logger with ``fmi2Warning`` status. An unexpected exception is
+  logged as an error and ``do_step`` returns False (``fmi2Discard``).
+* ``speed_cmd`` is tunable: a new value set after initialisation takes effect at the next
+  step, by rebuilding the controller from the parameters and carrying its hidden state
+  over; a rejected value is logged and the previous one kept. A set of a fixed parameter
+  after initialisation is ignored with a warning.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from pythonfmu import Fmi2Slave
+from pythonfmu.enums import Fmi2Status
+
+from fmu_src.controller import ConfigError, MpcController
+from fmu_src.model_description import register_table
+from fmu_src.variables import CONTROLLER_VARIABLES, FmuVar, by_causality
+
+#: Output variable -> attribute of the controller's step result (the six commands come from ``u``).
+_RESULT_FIELDS = {
+    "status": "status",
+    "qp_iterations": "iterations",
+    "qp_solve_time": "solve_time",
+    "step_time": "step_time",
+    "wp_index": "wp_index",
+    "mission_complete": "mission_complete",
+    "cross_track_error": "cross_track_error",
+    "heading_ref": "heading_ref",
+    "altitude_ref": "altitude_ref",
+}
+_CASTS = {"Real": float, "Integer": int, "Boolean": bool}
+
+
+class UavMpcController(Fmi2Slave):
+    """SDC-MPC waypoint and avoidance controller of a 6-DoF UAV (FMI 2.0 co-simulation)."""
+
+    author = "UAV MPC project"
+    description = "SDC-MPC waypoint controller of a 6-DoF UAV; inputs the 12 states, outputs F_b, M_b"
+
+    _PARAMS = tuple(by_causality(CONTROLLER_VARIABLES, "parameter"))
+    _TUNABLE = tuple(v.name for v in _PARAMS if v.variability == "tunable")
+    _INPUTS = tuple(v.name for v in by_causality(CONTROLLER_VARIABLES, "input"))
+    _OUTPUTS = tuple(by_causality(CONTROLLER_VARIABLES, "output"))
+    _COMMANDS = tuple(v.name for v in _OUTPUTS if v.name not in _RESULT_FIELDS)
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self._values: dict[str, Any] = {}
+        register_table(self, CONTROLLER_VARIABLES, self._values, on_set=self._on_set)
+        if len(self._COMMANDS) != 6 or set(_RESULT_FIELDS) - {v.name for v in self._OUTPUTS}:
+            raise RuntimeError("controller outputs of the variable table do not match the adapter")
+        self._ctrl: MpcController | None = None
+        self._t_start = 0.0
+        self._k_next = 0  # index of the next sample time t_start + k Ts
+        self._applied: dict[str, Any] = {}  # tunable values the controller was built with
+        self._warned_long_step = False
+
+    # --- life cycle -------------------------------------------------------------------------
+
+    def setup_experiment(
+        self, start_time: float, stop_time: float | None = None, tolerance: float | None = None
+    ) -> None:
+        """Anchor the sample grid at ``start_time`` s."""
+        self._t_start = float(start_time)
+
+    def _parameters(self) -> dict[str, Any]:
+        return {v.name: self._values[v.name] for v in self._PARAMS}
+
+    def exit_initialization_mode(self) -> None:
+        """Build the controller from the parameters and publish the trim output.
+
+        Raises
+        ------
+        ConfigError
+            A parameter is invalid (logged first with fmi2Error status).
+        """
+        try:
+            self._ctrl = MpcController.from_parameters(self._parameters())
+        except ConfigError as e:
+            self.log(f"{self.instance_name}: invalid parameter: {e}", Fmi2Status.error)
+            raise
+        except Exception as e:
+            self.log(f"{self.instance_name}: controller construction failed: {type(e).__name__}: {e}", Fmi2Status.error)
+            raise
+        self._applied = {n: self._values[n] for n in self._TUNABLE}
+        self._k_next = 0
+        self._publish(self._ctrl.trim_output())
+
+    @property
+    def _period(self) -> float:
+        return float(self._values["sample_period"])
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        """Sample when a sample time is reached, else hold the outputs; never raises.
+
+        Returns
+        -------
+        bool
+            True on success; False (``fmi2Discard``) before initialisation, on an invalid
+            step size or on an unexpected failure.
+        """
+        try:
+            if self._ctrl is None:
+                self.log("do_step called before initialisation", Fmi2Status.error)
+                return False
+            if not (math.isfinite(current_time) and math.isfinite(step_size) and step_size >= 0.0):
+                self.log(
+                    f"do_step(t = {current_time!r} s, h = {step_size!r} s): time and step size must be "
+                    "finite and h >= 0",
+                    Fmi2Status.error,
+                )
+                return False
+            self._apply_tunables()
+            ts = self._period
+            if step_size > ts * (1.0 + 1e-9) and not self._warned_long_step:
+                self._warned_long_step = True
+                self.log(
+                    f"communication step {step_size:g} s is longer than sample_period = {ts:g} s: "
+                    "the controller samples once per step",
+                    Fmi2Status.warning,
+                )
+            if current_time >= self._t_start + self._k_next * ts - 1e-9 * ts:
+                x = np.array([self._values[n] for n in self._INPUTS], dtype=float)
+                res = self._ctrl.step(float(current_time), x)
+                for msg in res.messages:
+                    self.log(msg, Fmi2Status.warning)
+                self._publish(res)
+                k_now = math.floor((current_time - self._t_start) / ts + 1e-9)
+                self._k_next = max(self._k_next + 1, k_now + 1)
+            return True
+        except Exception as e:  # noqa: BLE001 - an exception here would become fmi2Fatal
+            self.log(f"do_step at t = {current_time!r} s failed: {type(e).__name__}: {e}", Fmi2Status.error)
+            return False
+
+    # --- wiring -----------------------------------------------------------------------------
+
+    def _publish(self, res: Any) -> None:
+        """Copy a controller result to the output variables."""
+        u = np.asarray(res.u, dtype=float)
+        for name, value in zip(self._COMMANDS, u):
+            self._values[name] = float(value)
+        for v in self._OUTPUTS:
+            if v.name in _RESULT_FIELDS:
+                self._values[v.name] = _CASTS[v.type](getattr(res, _RESULT_FIELDS[v.name]))
+
+    def _on_set(self, var: FmuVar, value: Any) -> None:
+        if self._ctrl is not None and var.causality == "parameter" and var.variability == "fixed":
+            self.log(
+                f"parameter {var.name} is fixed: setting it to {value!r} after initialisation is ignored "
+                f"(it stays {self._values[var.name]!r})",
+                Fmi2Status.warning,
+            )
+            return
+        self._values[var.name] = value
+
+    def _apply_tunables(self) -> None:
+        """Rebuild the controller, keeping its hidden state, when a tunable parameter changed."""
+        changed = [n for n in self._TUNABLE if self._values[n] != self._applied.get(n)]
+        if not changed:
+            return
+        try:
+            new = MpcController.from_parameters(self._parameters())
+        except ConfigError as e:
+            old = ", ".join(f"{n} = {self._applied[n]!r}" for n in changed)
+            self.log(f"rejected new value(s) of {changed}: {e}; keeping {old}", Fmi2Status.warning)
+            for n in changed:
+                self._values[n] = self._applied[n]
+            return
+        new.set_state(self._ctrl.get_state())
+        self._ctrl = new
+        self._applied = {n: self._values[n] for n in self._TUNABLE}
+
+    # --- FMU state (includes the controller's hidden state) ---------------------------------
+
+    def _get_fmu_state(self) -> dict[str, Any]:
+        """Variable values, sample counter and the controller's hidden state; JSON-serialisable."""
+        return {
+            "values": dict(self._values),
+            "t_start": self._t_start,
+            "k_next": self._k_next,
+            "applied": dict(self._applied),
+            "warned_long_step": self._warned_long_step,
+            "controller": None if self._ctrl is None else self._ctrl.get_state(),
+        }
+
+    def _set_fmu_state(self, state: dict[str, Any]) -> None:
+        """Restore a state of :meth:`_get_fmu_state` (also after a JSON round trip)."""
+        self._values.update(state["values"])
+        self._t_start = float(state["t_start"])
+        self._k_next = int(state["k_next"])
+        self._warned_long_step = bool(state["warned_long_step"])
+        if state["controller"] is None:
+            self._ctrl = None
+            self._applied = {}
+            return
+        applied = dict(state["applied"])
+        if self._ctrl is None or applied != self._applied:
+            self._ctrl = MpcController.from_parameters({**self._parameters(), **applied})
+        self._applied = applied
+        self._ctrl.set_state(state["controller"])
