@@ -39,8 +39,11 @@ def main() -> None:
     import osqp
     import scipy
 
-    print(f"machine: {platform.processor() or platform.machine()}, {platform.system()}, Python {platform.python_version()}, "
-          f"numpy {np.__version__}, scipy {scipy.__version__}, osqp {osqp.__version__}, fmpy {fmpy.__version__}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {platform.system()}, "
+        f"Python {platform.python_version()}, "
+        f"numpy {np.__version__}, scipy {scipy.__version__}, osqp {osqp.__version__}, fmpy {fmpy.__version__}"
+    )
     fmus = ensure_fmus(args.dist, quiet=True)
     rows = []
     for mode, label in ((1, "SDC along shifted plan (LTV, default)"), (0, "SDC frozen at x_k (paper)")):
@@ -63,16 +66,32 @@ def main() -> None:
                 miss.append(max(m["waypoint_miss"]))
                 fails.append(m["solver_failures"])
             st, so = np.concatenate(steps), np.concatenate(solves)
-            rows.append((label, plant, np.median(st) * 1e3, np.percentile(st, 99) * 1e3, np.median(so) * 1e3,
-                         np.median(st) / np.median(so), np.median(rtf), np.median(xt), np.median(dev),
-                         np.median(miss), int(np.max(fails))))
+            rows.append(
+                (
+                    label,
+                    plant,
+                    np.median(st) * 1e3,
+                    np.percentile(st, 99) * 1e3,
+                    np.median(so) * 1e3,
+                    np.median(st) / np.median(so),
+                    np.median(rtf),
+                    np.median(xt),
+                    np.median(dev),
+                    np.median(miss),
+                    int(np.max(fails)),
+                )
+            )
     print()
-    print("| prediction | plant | step p50 [ms] | step p99 [ms] | OSQP p50 [ms] | step/OSQP | real-time factor "
-          "| mean |cross-track| [m] | max |speed-75| [m/s] | worst WP miss [m] | solver failures |")
+    print(
+        "| prediction | plant | step p50 [ms] | step p99 [ms] | OSQP p50 [ms] | step/OSQP | real-time factor "
+        "| mean |cross-track| [m] | max |speed-75| [m/s] | worst WP miss [m] | solver failures |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.2f} | {r[4]:.2f} | {r[5]:.1f} | {r[6]:.1f} | {r[7]:.1f} "
-              f"| {r[8]:.2f} | {r[9]:.1f} | {r[10]} |")
+        print(
+            f"| {r[0]} | {r[1]} | {r[2]:.2f} | {r[3]:.2f} | {r[4]:.2f} | {r[5]:.1f} | {r[6]:.1f} | {r[7]:.1f} "
+            f"| {r[8]:.2f} | {r[9]:.1f} | {r[10]} |"
+        )
 
 
 if __name__ == "__main__":

@@ -130,9 +130,9 @@ class MpcController:
         self.speed_cmd = float(v["speed_cmd"])
         self.dist_gain = float(v["disturbance_gain"])
         n_wp = int(v["wp_count"])
-        self.waypoints = np.array(
-            [[float(v[f"wp{i:02d}_n_{a}"]) for a in "xyz"] for i in range(n_wp)], float
-        ).reshape(-1, 3)
+        self.waypoints = np.array([[float(v[f"wp{i:02d}_n_{a}"]) for a in "xyz"] for i in range(n_wp)], float).reshape(
+            -1, 3
+        )
         for i in range(1, n_wp):
             if np.hypot(*(self.waypoints[i, :2] - self.waypoints[i - 1, :2])) < 1.0:
                 raise ConfigError(
@@ -196,7 +196,7 @@ class MpcController:
 
     # --- construction -----------------------------------------------------------------------
     @classmethod
-    def from_parameters(cls, values: dict[str, float | int | bool]) -> "MpcController":
+    def from_parameters(cls, values: dict[str, float | int | bool]) -> MpcController:
         """Validate FMU parameter values against the variable table and build the controller.
 
         Missing names take the table's start value.
@@ -221,9 +221,7 @@ class MpcController:
             if not math.isfinite(fv):
                 raise ConfigError(f"{name} = {value!r}: must be finite")
             if (var.min is not None and fv < var.min) or (var.max is not None and fv > var.max):
-                raise ConfigError(
-                    f"{name} = {value!r} {var.unit}: outside the allowed range [{var.min}, {var.max}]"
-                )
+                raise ConfigError(f"{name} = {value!r} {var.unit}: outside the allowed range [{var.min}, {var.max}]")
             if var.type == "Integer" and fv != int(fv):
                 raise ConfigError(f"{name} = {value!r}: must be an integer")
         if int(full["wp_count"]) > MAX_WAYPOINTS:
@@ -290,8 +288,7 @@ class MpcController:
             from plant.state import STATE_NAMES
 
             res.messages.append(
-                f"t = {t:.3f} s: non-finite input(s) {[STATE_NAMES[i] for i in bad]}: "
-                f"{STATUS_CODES[res.status]}"
+                f"t = {t:.3f} s: non-finite input(s) {[STATE_NAMES[i] for i in bad]}: {STATUS_CODES[res.status]}"
             )
             res.step_time = time.perf_counter() - t_start
             return res
@@ -311,7 +308,8 @@ class MpcController:
         # Coordinated-turn load factor on the normal force reference.
         u_ref[:, 2] = (
             -self.airframe.mass * self.airframe.g * np.cos(ref[:, I_THETA]) / np.cos(ref[:, I_PHI])
-            - self.u0[2] - self.d_hat[2]
+            - self.u0[2]
+            - self.d_hat[2]
         ) / self.u_scale[2]
 
         warm_X, warm_U = self._shifted_plan(x0)
@@ -351,8 +349,9 @@ class MpcController:
         else:
             fb = self._fallback(bad_input=False)
             out.u, out.status = fb.u, fb.status
-            out.messages.append(f"t = {t:.3f} s: QP {qp_res.status} after {qp_res.iterations} iterations: "
-                                f"{STATUS_CODES[out.status]}")
+            out.messages.append(
+                f"t = {t:.3f} s: QP {qp_res.status} after {qp_res.iterations} iterations: {STATUS_CODES[out.status]}"
+            )
         out.step_time = time.perf_counter() - t_start
         return out
 

@@ -37,7 +37,7 @@ def expm_batch(M: np.ndarray) -> np.ndarray:
     # Each matrix gets its own scaling 2^-s_k; short steps then need fewer squarings.
     norms = np.abs(M).sum(axis=-2).max(axis=-1)
     s = np.where(norms <= _THETA, 0, np.ceil(np.log2(np.maximum(norms, _THETA) / _THETA))).astype(int)
-    X = M * (0.5 ** s)[:, None, None]
+    X = M * (0.5**s)[:, None, None]
     # Taylor polynomial of degree 12 by Paterson-Stockmeyer (5 batched products and no
     # linear solve, which numpy does slowly for small batched matrices). With
     # ||X||_1 <= 0.5 the truncation error is below 0.5^13 / 13! = 2e-14.

@@ -56,7 +56,9 @@ def _airframe_parameters(prefix: str) -> list[FmuVar]:
             lo = 1e-6
         elif f.name in ("rho", "CdA_x", "CdA_y", "CdA_z"):
             lo = 0.0
-        out.append(FmuVar(f"{prefix}{f.name}", "parameter", "fixed", f.metadata["unit"], f.metadata["doc"], f.default, min=lo))
+        out.append(
+            FmuVar(f"{prefix}{f.name}", "parameter", "fixed", f.metadata["unit"], f.metadata["doc"], f.default, min=lo)
+        )
     return out
 
 
@@ -81,7 +83,16 @@ PLANT_VARIABLES: tuple[FmuVar, ...] = tuple(
         FmuVar("wind_n_x", "parameter", "fixed", "m/s", "constant wind towards north, NED", 0.0),
         FmuVar("wind_n_y", "parameter", "fixed", "m/s", "constant wind towards east, NED", 0.0),
         FmuVar("wind_n_z", "parameter", "fixed", "m/s", "constant wind downwards, NED", 0.0),
-        FmuVar("max_substep", "parameter", "fixed", "s", "largest RK4 sub-step inside a communication step", 0.025, min=1e-5, max=1.0),
+        FmuVar(
+            "max_substep",
+            "parameter",
+            "fixed",
+            "s",
+            "largest RK4 sub-step inside a communication step",
+            0.025,
+            min=1e-5,
+            max=1.0,
+        ),
     ]
     + _input_vars("input", "continuous")
     + _state_vars("output", "continuous")
@@ -91,18 +102,94 @@ PLANT_VARIABLES: tuple[FmuVar, ...] = tuple(
 # --- controller FMU -----------------------------------------------------------------------
 
 CONTROLLER_TUNING: list[FmuVar] = [
-    FmuVar("sample_period", "parameter", "fixed", "s", "MPC sample period; the first horizon step", 0.1, min=0.005, max=1.0),
+    FmuVar(
+        "sample_period", "parameter", "fixed", "s", "MPC sample period; the first horizon step", 0.1, min=0.005, max=1.0
+    ),
     FmuVar("horizon_steps", "parameter", "fixed", "", "number of prediction steps N", 30, "Integer", 2, 200),
-    FmuVar("lookahead", "parameter", "fixed", "s", "prediction horizon length (geometric grid when > N * sample_period)", 24.0, min=0.01, max=300.0),
-    FmuVar("prediction_mode", "parameter", "fixed", "", "0: SDC frozen at x_k (paper), 1: SDC along the shifted previous plan (LTV)", 1, "Integer", 0, 1),
-    FmuVar("model_drag", "parameter", "fixed", "", "1: the SDC model includes the quadratic drag term in A22, 0: rigid body only", 1, "Integer", 0, 1),
-    FmuVar("disturbance_gain", "parameter", "fixed", "", "gain of the additive-acceleration estimator (0 disables it)", 0.2, min=0.0, max=1.0),
+    FmuVar(
+        "lookahead",
+        "parameter",
+        "fixed",
+        "s",
+        "prediction horizon length (geometric grid when > N * sample_period)",
+        24.0,
+        min=0.01,
+        max=300.0,
+    ),
+    FmuVar(
+        "prediction_mode",
+        "parameter",
+        "fixed",
+        "",
+        "0: SDC frozen at x_k (paper), 1: SDC along the shifted previous plan (LTV)",
+        1,
+        "Integer",
+        0,
+        1,
+    ),
+    FmuVar(
+        "model_drag",
+        "parameter",
+        "fixed",
+        "",
+        "1: the SDC model includes the quadratic drag term in A22, 0: rigid body only",
+        1,
+        "Integer",
+        0,
+        1,
+    ),
+    FmuVar(
+        "disturbance_gain",
+        "parameter",
+        "fixed",
+        "",
+        "gain of the additive-acceleration estimator (0 disables it)",
+        0.2,
+        min=0.0,
+        max=1.0,
+    ),
     FmuVar("speed_cmd", "parameter", "tunable", "m/s", "commanded speed over ground", 75.0, min=1.0, max=400.0),
-    FmuVar("acceptance_radius", "parameter", "fixed", "m", "waypoint reached within this horizontal distance", 150.0, min=1.0, max=1e5),
-    FmuVar("los_distance", "parameter", "fixed", "m", "line-of-sight look-ahead distance of the path guidance", 800.0, min=1.0, max=1e5),
-    FmuVar("bank_max", "parameter", "fixed", "rad", "largest bank angle of the guidance and the MPC bound", 0.7854, min=0.05, max=1.4),
+    FmuVar(
+        "acceptance_radius",
+        "parameter",
+        "fixed",
+        "m",
+        "waypoint reached within this horizontal distance",
+        150.0,
+        min=1.0,
+        max=1e5,
+    ),
+    FmuVar(
+        "los_distance",
+        "parameter",
+        "fixed",
+        "m",
+        "line-of-sight look-ahead distance of the path guidance",
+        800.0,
+        min=1.0,
+        max=1e5,
+    ),
+    FmuVar(
+        "bank_max",
+        "parameter",
+        "fixed",
+        "rad",
+        "largest bank angle of the guidance and the MPC bound",
+        0.7854,
+        min=0.05,
+        max=1.4,
+    ),
     FmuVar("pitch_max", "parameter", "fixed", "rad", "largest |pitch| in the MPC bound", 0.5236, min=0.05, max=1.4),
-    FmuVar("climb_angle_max", "parameter", "fixed", "rad", "largest flight-path angle of the guidance", 0.0873, min=0.005, max=0.8),
+    FmuVar(
+        "climb_angle_max",
+        "parameter",
+        "fixed",
+        "rad",
+        "largest flight-path angle of the guidance",
+        0.0873,
+        min=0.005,
+        max=0.8,
+    ),
     FmuVar("speed_min", "parameter", "fixed", "m/s", "lower speed bound of the MPC (soft)", 50.0, min=0.0, max=400.0),
     FmuVar("speed_max", "parameter", "fixed", "m/s", "upper speed bound of the MPC (soft)", 100.0, min=1.0, max=500.0),
     FmuVar("w_speed", "parameter", "fixed", "", "state weight on body-x speed error, per (m/s)^2 s", 1.0, min=0.0),
@@ -117,7 +204,17 @@ CONTROLLER_TUNING: list[FmuVar] = [
 ]
 
 MISSION: list[FmuVar] = [
-    FmuVar("wp_count", "parameter", "fixed", "", f"number of waypoints used (at most {MAX_WAYPOINTS})", 0, "Integer", 0, MAX_WAYPOINTS)
+    FmuVar(
+        "wp_count",
+        "parameter",
+        "fixed",
+        "",
+        f"number of waypoints used (at most {MAX_WAYPOINTS})",
+        0,
+        "Integer",
+        0,
+        MAX_WAYPOINTS,
+    )
 ]
 for _i in range(MAX_WAYPOINTS):
     MISSION += [
@@ -149,11 +246,7 @@ CONTROLLER_OUTPUTS: list[FmuVar] = _input_vars("output", "discrete") + [
 ]
 
 CONTROLLER_VARIABLES: tuple[FmuVar, ...] = tuple(
-    _airframe_parameters("")
-    + CONTROLLER_TUNING
-    + MISSION
-    + _state_vars("input", "continuous")
-    + CONTROLLER_OUTPUTS
+    _airframe_parameters("") + CONTROLLER_TUNING + MISSION + _state_vars("input", "continuous") + CONTROLLER_OUTPUTS
 )
 
 

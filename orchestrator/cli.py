@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from orchestrator.scenario import ScenarioError, load_scenario, shipped_scenarios
 
@@ -79,14 +79,21 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 def make_parser() -> argparse.ArgumentParser:
     """Argument parser of ``uavmpc``."""
-    p = argparse.ArgumentParser(prog="uavmpc", description="SDC-MPC collision-avoidance controller for a 6-DoF UAV, "
-                                "as FMI 2.0 co-simulation FMUs, with an fmpy master.")
+    p = argparse.ArgumentParser(
+        prog="uavmpc",
+        description="SDC-MPC collision-avoidance controller for a 6-DoF UAV, "
+        "as FMI 2.0 co-simulation FMUs, with an fmpy master.",
+    )
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("build", help="build the FMUs (same as build_fmu.py; see 'uavmpc build --help')", add_help=False)
     r = sub.add_parser("run", help="co-simulate a scenario (default: the built-in default scenario)")
-    r.add_argument("scenario", nargs="?", default="default", help="shipped scenario name or TOML file (default: %(default)s)")
+    r.add_argument(
+        "scenario", nargs="?", default="default", help="shipped scenario name or TOML file (default: %(default)s)"
+    )
     r.add_argument("--out", type=Path, default=Path("results"), help="results folder (default: %(default)s/<scenario>)")
-    r.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale (default: %(default)s)")
+    r.add_argument(
+        "--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale (default: %(default)s)"
+    )
     r.add_argument("--plant", choices=("fmu", "python"), help="override the scenario's plant kind")
     r.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), help="override the scenario's ordering")
     r.add_argument("--stop-time", type=float, help="override the scenario's stop time, s")

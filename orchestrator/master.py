@@ -108,8 +108,8 @@ class FmuComponent:
             for n, value in parameters.items():
                 vr, typ = self._vr[n]
                 setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger, "Boolean": self.fmu.setBoolean}[typ]
-                cast = {"Real": float, "Integer": int, "Boolean": bool}[typ]
-                self._call(f"set{typ}({n})", 0.0, lambda s=setter, v=vr, x=cast(value): s([v], [x]))
+                x = {"Real": float, "Integer": int, "Boolean": bool}[typ](value)
+                self._call(f"set{typ}({n})", 0.0, lambda s=setter, v=vr, x=x: s([v], [x]))
             self._call("exitInitializationMode", 0.0, self.fmu.exitInitializationMode)
         except MasterError:
             self.close()
@@ -270,7 +270,9 @@ def run(
     pairs = []
     try:
         for ac in scenario.aircraft:
-            ctrl = FmuComponent(controller_fmu, f"{ac.name}_controller", ac.controller_parameters(), CONTROLLER_VARIABLES)
+            ctrl = FmuComponent(
+                controller_fmu, f"{ac.name}_controller", ac.controller_parameters(), CONTROLLER_VARIABLES
+            )
             if sim.plant == "fmu":
                 if plant_fmu is None:
                     raise MasterError("scenario asks for the plant FMU but none was given")
@@ -279,7 +281,10 @@ def run(
                 plant = PythonPlantComponent(f"{ac.name}_plant", ac.plant_parameters())
             pairs.append((ac, ctrl, plant))
         wiring = [
-            (_connect(p.outputs, c.inputs, f"{p.name} -> {c.name}"), _connect(c.outputs, p.inputs, f"{c.name} -> {p.name}"))
+            (
+                _connect(p.outputs, c.inputs, f"{p.name} -> {c.name}"),
+                _connect(c.outputs, p.inputs, f"{c.name} -> {p.name}"),
+            )
             for _, c, p in pairs
         ]
         rec_p = [np.empty((n_steps + 1, len(p.outputs))) for _, _, p in pairs]
@@ -305,7 +310,7 @@ def run(
                 for i, (_, c, p) in enumerate(pairs):
                     c.set_inputs(y_p[i][wiring[i][0]], t)
                     p.set_inputs(y_c[i][wiring[i][1]], t)
-                for i, (_, c, p) in enumerate(pairs):
+                for _, c, p in pairs:
                     c.do_step(t, h)
                     p.do_step(t, h)
                 for i, (_, c, p) in enumerate(pairs):
@@ -315,8 +320,10 @@ def run(
                 rec_p[i][k + 1], rec_c[i][k + 1] = y_p[i], y_c[i]
             if progress and (k + 1) / n_steps >= next_report:
                 rate = (k + 1) * h / max(time.perf_counter() - t_wall, 1e-9)
-                print(f"  {scenario.name}: t = {(k + 1) * h:7.1f} / {sim.stop_time:.1f} s  ({rate:5.1f}x real time)",
-                      file=sys.stderr)
+                print(
+                    f"  {scenario.name}: t = {(k + 1) * h:7.1f} / {sim.stop_time:.1f} s  ({rate:5.1f}x real time)",
+                    file=sys.stderr,
+                )
                 next_report += 0.1
         wall = time.perf_counter() - t_wall
     finally:

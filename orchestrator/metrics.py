@@ -82,21 +82,29 @@ def run_metrics(result: RunResult) -> dict:
 
 def format_summary(m: dict) -> str:
     """Human-readable summary of :func:`run_metrics`."""
-    lines = [f"scenario {m['scenario']}: {m['stop_time']:.1f} s simulated in {m['wall_time']:.1f} s "
-             f"(real-time factor {m['real_time_factor']:.1f})"]
+    lines = [
+        f"scenario {m['scenario']}: {m['stop_time']:.1f} s simulated in {m['wall_time']:.1f} s "
+        f"(real-time factor {m['real_time_factor']:.1f})"
+    ]
     for name, a in m["aircraft"].items():
         c, tr = a["speed_cruise"], a["speed_turn"]
         lines.append(f"  {name}:")
         if c.get("n"):
-            lines.append(f"    speed in cruise  mean {c['mean']:.2f}  min {c['min']:.2f}  max {c['max']:.2f} m/s "
-                         f"(command {a['speed_cmd']:.1f})")
+            lines.append(
+                f"    speed in cruise  mean {c['mean']:.2f}  min {c['min']:.2f}  max {c['max']:.2f} m/s "
+                f"(command {a['speed_cmd']:.1f})"
+            )
         if tr.get("n"):
             lines.append(f"    speed in turns   mean {tr['mean']:.2f}  min {tr['min']:.2f}  max {tr['max']:.2f} m/s")
         miss = ", ".join(f"{d:.1f}" for d in a["waypoint_miss"])
-        lines.append(f"    waypoints reached {a['waypoints_reached']}/{a['waypoints_total']} "
-                     f"(within {m['waypoint_tolerance']:.0f} m); miss distances [m]: {miss}")
-        lines.append(f"    controller step  median {a['step_time_median'] * 1e3:.2f} ms  p99 {a['step_time_p99'] * 1e3:.2f} ms;"
-                     f" OSQP solve median {a['qp_solve_time_median'] * 1e3:.2f} ms  p99 {a['qp_solve_time_p99'] * 1e3:.2f} ms")
+        lines.append(
+            f"    waypoints reached {a['waypoints_reached']}/{a['waypoints_total']} "
+            f"(within {m['waypoint_tolerance']:.0f} m); miss distances [m]: {miss}"
+        )
+        lines.append(
+            f"    controller step  median {a['step_time_median'] * 1e3:.2f} ms  p99 {a['step_time_p99'] * 1e3:.2f} ms;"
+            f" OSQP solve median {a['qp_solve_time_median'] * 1e3:.2f} ms  p99 {a['qp_solve_time_p99'] * 1e3:.2f} ms"
+        )
         lines.append(f"    solver statuses  {a['status_counts']}  (failures: {a['solver_failures']})")
     return "\n".join(lines)
 

@@ -81,7 +81,9 @@ def plot_run(result: RunResult, out_dir: Path) -> list[Path]:
 
     for ac in result.aircraft:
         cp = ac.controller_parameters
-        air = AirframeParams().with_changes(**{k: float(v) for k, v in cp.items() if k in AirframeParams.__dataclass_fields__})
+        air = AirframeParams().with_changes(
+            **{k: float(v) for k, v in cp.items() if k in AirframeParams.__dataclass_fields__}
+        )
         fig, axs = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
         for i, sig in enumerate(INPUTS):
             a = axs[i % 3, i // 3]

@@ -205,7 +205,11 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
         wp = [c.vector3(w, f"{p}.waypoints_ned[{j}]") for j, w in enumerate(wps)]
         for j in range(1, len(wp)):
             if math.hypot(wp[j][0] - wp[j - 1][0], wp[j][1] - wp[j - 1][1]) < 1.0:
-                c.fail(f"{p}.waypoints_ned[{j}]", list(wp[j]), "must be at least 1 m horizontally from the previous waypoint")
+                c.fail(
+                    f"{p}.waypoints_ned[{j}]",
+                    list(wp[j]),
+                    "must be at least 1 m horizontally from the previous waypoint",
+                )
         aircraft.append(
             Aircraft(
                 name=nm,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -101,8 +101,9 @@ def plant_from_parameters(values: dict[str, float]) -> RigidBodyPlant:
     airframe = AirframeParams(**{f.name: float(values[f.name]) for f in _fields(AirframeParams) if f.name in values})
     x0 = np.array([float(values.get(f"{n}_0", 0.0)) for n in STATE_NAMES])
     wind = np.array([float(values.get(f"wind_n_{a}", 0.0)) for a in "xyz"])
-    return RigidBodyPlant(airframe, x0, wind_n=wind if np.any(wind) else None,
-                          max_substep=float(values.get("max_substep", 0.025)))
+    return RigidBodyPlant(
+        airframe, x0, wind_n=wind if np.any(wind) else None, max_substep=float(values.get("max_substep", 0.025))
+    )
 
 
 def airspeed(plant: RigidBodyPlant) -> float:

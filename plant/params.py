@@ -88,18 +88,14 @@ class AirframeParams:
     @property
     def u_min(self) -> np.ndarray:
         """Lower input limits ``[F_b, M_b]``, shape (6,), N and N m."""
-        return np.array(
-            [self.F_x_min, -self.F_y_max, self.F_z_min, -self.M_x_max, -self.M_y_max, -self.M_z_max]
-        )
+        return np.array([self.F_x_min, -self.F_y_max, self.F_z_min, -self.M_x_max, -self.M_y_max, -self.M_z_max])
 
     @property
     def u_max(self) -> np.ndarray:
         """Upper input limits ``[F_b, M_b]``, shape (6,), N and N m."""
-        return np.array(
-            [self.F_x_max, self.F_y_max, self.F_z_max, self.M_x_max, self.M_y_max, self.M_z_max]
-        )
+        return np.array([self.F_x_max, self.F_y_max, self.F_z_max, self.M_x_max, self.M_y_max, self.M_z_max])
 
-    def with_changes(self, **changes: float) -> "AirframeParams":
+    def with_changes(self, **changes: float) -> AirframeParams:
         """Return a copy with some fields replaced (validated again)."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         unknown = set(changes) - set(values)
