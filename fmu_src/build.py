@@ -94,7 +94,10 @@ def _plant_initial_dependencies() -> dict[str, list[str]]:
     deps = {name: [f"{name}_0"] for name in STATE_NAMES}
     for a in ("phi", "theta", "psi"):
         deps[a] = angles
-    deps["airspeed"] = ["v_b_x_0", "v_b_y_0", "v_b_z_0", *angles, "wind_n_x", "wind_n_y", "wind_n_z"]
+    velocity = ["v_b_x_0", "v_b_y_0", "v_b_z_0", *angles]
+    for a in "xyz":
+        deps[f"v_n_{a}"] = velocity
+    deps["airspeed"] = [*velocity, "wind_n_x", "wind_n_y", "wind_n_z"]
     return deps
 
 

@@ -31,11 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fmu_src.avoidance import keepout_rows, parse_obstacles, separation
 from fmu_src.discretize import zoh
 from fmu_src.guidance import GuidanceConfig, WaypointGuidance, wrap_angle
 from fmu_src.qp import LtvMpcQp
-from fmu_src.sdc import SdcModel
-from fmu_src.variables import CONTROLLER_VARIABLES, MAX_WAYPOINTS, STATUS_CODES
+from fmu_src.sdc import SdcModel, position_attitude_jacobian
+from fmu_src.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, MAX_WAYPOINTS, PLAN_POINTS, STATUS_CODES
 from plant.dynamics import rotation_nb
 from plant.params import AirframeParams
 from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_U, N_U, N_X, POS, RATE, VEL
@@ -73,6 +74,14 @@ class StepResult:
         Warnings for the FMI logger.
     plan : numpy.ndarray, shape (N + 1, 12), optional
         Predicted states, absolute NED positions.
+    plan_points : numpy.ndarray, shape (PLAN_POINTS, 3)
+        Positions of the plan sampled for the FMU outputs, NED, m.
+    min_predicted_separation : float
+        Smallest predicted distance to an active slot's surface, m (1e9 if none).
+    critical_slot : int
+        Slot of that distance, -1 if none.
+    avoidance_active : bool
+        A keep-out constraint is binding (within 1 m) or violated in the plan.
     """
 
     u: np.ndarray
@@ -87,6 +96,10 @@ class StepResult:
     altitude_ref: float = 0.0
     messages: list[str] = field(default_factory=list)
     plan: np.ndarray | None = None
+    plan_points: np.ndarray = field(default_factory=lambda: np.zeros((PLAN_POINTS, 3)))
+    min_predicted_separation: float = 1e9
+    critical_slot: int = -1
+    avoidance_active: bool = False
 
 
 def time_grid(Ts: float, N: int, lookahead: float) -> np.ndarray:
@@ -126,6 +139,11 @@ class MpcController:
         self.Ts = float(v["sample_period"])
         self.N = int(v["horizon_steps"])
         self.mode = int(v["prediction_mode"])
+        self.coupling = bool(v["attitude_coupling"])
+        self.avoid = bool(v["avoidance_enabled"])
+        self.clearance = float(v["safety_distance"]) + float(v["safety_margin"])
+        self.safety_distance = float(v["safety_distance"])
+        self.band = float(v["right_of_way_band"])
         self.model = SdcModel(self.airframe, drag=bool(v["model_drag"]))
         self.speed_cmd = float(v["speed_cmd"])
         self.dist_gain = float(v["disturbance_gain"])
@@ -185,12 +203,16 @@ class MpcController:
             (p.u_max - self.u0) / self.u_scale,
             soft_index=(I_U, I_PHI, I_THETA),
             soft_scale=np.array([1.0, 0.05, 0.05]),
+            n_keepout=MAX_OBSTACLES,
+            keepout_slack_weight=(1.0, float(v["w_avoid_slack"])),
             settings={"max_iter": int(v["qp_max_iter"])},
         )
         bank, pitch = float(v["bank_max"]), float(v["pitch_max"])
         self.qp.set_soft_bounds(
             np.array([float(v["speed_min"]), -bank, -pitch]), np.array([float(v["speed_max"]), bank, pitch])
         )
+        self._plan_idx = np.round(np.linspace(0, self.N, PLAN_POINTS)).astype(int)
+        self._no_keepout = (np.zeros((self.N, MAX_OBSTACLES, 3)), np.full((self.N, MAX_OBSTACLES), -np.inf))
         self.guidance: WaypointGuidance | None = None
         self.reset_state()
 
@@ -278,8 +300,18 @@ class MpcController:
             self.guidance.set_state(s["guidance"])
 
     # --- the sample -------------------------------------------------------------------------
-    def step(self, t: float, x: np.ndarray) -> StepResult:
-        """One controller sample at time ``t`` (s) with the measured state ``x`` (12,)."""
+    def step(self, t: float, x: np.ndarray, obstacles: np.ndarray | None = None) -> StepResult:
+        """One controller sample.
+
+        Parameters
+        ----------
+        t : float
+            Time, s.
+        x : numpy.ndarray, shape (12,)
+            Measured state.
+        obstacles : numpy.ndarray, shape (MAX_OBSTACLES, 9), optional
+            Slots ``[active, kind, p_n (3), v_n (3), radius]`` (see :mod:`fmu_src.avoidance`).
+        """
         t_start = time.perf_counter()
         x = np.asarray(x, float)
         if x.shape != (N_X,) or not np.all(np.isfinite(x)):
@@ -312,15 +344,27 @@ class MpcController:
             - self.d_hat[2]
         ) / self.u_scale[2]
 
+        obs, obs_msgs = parse_obstacles(obstacles, x[POS])
+        o_pred = obs.predict(self.tau)  # (N, K, 3) at nodes 1..N
         warm_X, warm_U = self._shifted_plan(x0)
         n_pass = 2 if warm_X is None else 1  # a cold start linearises once more along its own plan
         for _ in range(n_pass):
-            if self.mode == 1 and warm_X is not None:
-                lin = warm_X[:-1]  # row 0 is x0
+            if warm_X is None:  # straight flight at the current velocity
+                plan = np.tile(x0, (self.N + 1, 1))
+                plan[:, 0:3] += np.outer(self._tau_all, R_nb @ x[VEL])
             else:
-                lin = np.tile(x0, (self.N, 1))
-            Ad, Bd = zoh(self.model.A(lin), self.B_scaled, self.dt)
-            e = np.einsum("kij,j->ki", Bd, self.d_hat / self.u_scale)
+                plan = warm_X
+            lin = plan[:-1] if self.mode == 1 else np.tile(x0, (self.N, 1))
+            Ad, Bd, e_aff = self._discretise(lin)
+            e = np.einsum("kij,j->ki", Bd, self.d_hat / self.u_scale) + e_aff
+            if self.avoid and obs.count:
+                track = self._track(plan[1:])
+                n, lo = keepout_rows(plan[1:, 0:3], track, obs, o_pred, self.clearance, self.band)
+                normals, lower = self._no_keepout[0].copy(), self._no_keepout[1].copy()
+                normals[:, obs.slot], lower[:, obs.slot] = n, lo
+                self.qp.set_keepout(normals, lower)
+            else:
+                self.qp.set_keepout(*self._no_keepout)
             qp_res = self.qp.solve(Ad, Bd, e, x0, ref, u_ref, warm_U, None if warm_X is None else warm_X[1:])
             if qp_res.ok:
                 warm_X, warm_U = qp_res.X, qp_res.U
@@ -333,6 +377,7 @@ class MpcController:
             cross_track_error=xtrack,
             heading_ref=float(wrap_angle(psi_cmd)),
             altitude_ref=-z_target,
+            messages=obs_msgs,
         )
         if qp_res.ok:
             out.status = STATUS_SOLVED if qp_res.status_val == 1 else STATUS_INACCURATE
@@ -342,10 +387,17 @@ class MpcController:
             self.plan_age = 0
             du = qp_res.U[0] * self.u_scale
             out.u = np.clip(self.u0 + du, self.airframe.u_min, self.airframe.u_max)
-            x1 = Ad[0] @ x0 + Bd[0] @ (qp_res.U[0] + self.d_hat / self.u_scale)
+            x1 = Ad[0] @ x0 + Bd[0] @ (qp_res.U[0] + self.d_hat / self.u_scale) + e_aff[0]
             x1[0:2] += x[0:2]
             self.x1_pred = x1
             out.plan = self._absolute_plan()
+            out.plan_points = out.plan[self._plan_idx, 0:3]
+            if obs.count:
+                sep = separation(qp_res.X[1:, 0:3], obs, o_pred)
+                j, k = np.unravel_index(np.argmin(sep), sep.shape)
+                out.min_predicted_separation = float(sep[j, k])
+                out.critical_slot = int(obs.slot[k])
+                out.avoidance_active = bool(self.avoid and sep[j, k] <= self.clearance + 1.0)
         else:
             fb = self._fallback(bad_input=False)
             out.u, out.status = fb.u, fb.status
@@ -356,6 +408,27 @@ class MpcController:
         return out
 
     # --- helpers ----------------------------------------------------------------------------
+    def _discretise(self, lin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ZOH of the SDC model linearised along ``lin`` (N, 12): ``Ad``, ``Bd`` (scaled), affine term."""
+        A = self.model.A(lin)
+        if not self.coupling:
+            Ad, Bd = zoh(A, self.B_scaled, self.dt)
+            return Ad, Bd, np.zeros((self.N, N_X))
+        Jp = position_attitude_jacobian(lin)
+        A[:, 0:3, 6:9] = Jp
+        # Affine column so that the model stays exact on the linearisation trajectory.
+        B = np.zeros((self.N, N_X, N_U + 1))
+        B[:, :, :N_U] = self.B_scaled
+        B[:, 0:3, N_U] = -np.einsum("kij,kj->ki", Jp, lin[:, EUL])
+        Ad, Bd = zoh(A, B, self.dt)
+        return Ad, Bd[:, :, :N_U], Bd[:, :, N_U]
+
+    @staticmethod
+    def _track(plan: np.ndarray) -> np.ndarray:
+        """Horizontal NED velocity along plan states (N, 12), shape (N, 2)."""
+        J = position_attitude_jacobian(plan)  # d/dpsi column is e_z x (R v) = [-v_e, v_n, 0]
+        return np.stack([J[:, 1, 2], -J[:, 0, 2]], axis=1)
+
     def _absolute_plan(self) -> np.ndarray:
         X = self.plan_X.copy()
         X[:, POS] += self.plan_p0

@@ -1,15 +1,18 @@
 """Sparse LTV-MPC quadratic program on OSQP: set up once, then value updates only.
 
-Decision vector ``z = [x_1 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N]`` with ``u`` the
-(scaled) input deviation the MPC solves for and ``s_j >= 0`` one slack per node
-that softens the state bounds of that node. The problem::
+Decision vector ``z = [x_1 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, a_1 .. a_N]`` with
+``u`` the (scaled) input deviation the MPC solves for, ``s_j >= 0`` one slack per
+node that softens the state bounds of that node and ``a_j >= 0`` one slack per node
+that softens the keep-out constraints of that node. The problem::
 
     min  sum_j (x_j - r_j)' Q_j (x_j - r_j) + (x_N - r_N)' P_N (x_N - r_N)
          + sum_j (u_j - ur_j)' R_j (u_j - ur_j) + sum_j (w_s s_j^2 + l_s s_j)
+         + sum_j (w_a a_j^2 + l_a a_j)
     s.t. x_{j+1} = Ad_j x_j + Bd_j u_j + e_j                (x_0 given)
          u_lo <= u_j <= u_hi
          lo_k - sc_k s_j <= x_j[k] <= hi_k + sc_k s_j      (soft state bounds)
-         s_j >= 0
+         n_ij' x_j[pos] + a_j >= b_ij                        (keep-out, i = 1..K)
+         s_j >= 0, a_j >= 0
 
 The sparsity pattern of every matrix is fixed at construction; a solve only
 writes values (``Ad``, ``Bd``, references, bounds) into preallocated arrays through
@@ -46,6 +49,9 @@ class QpResult:
     U : numpy.ndarray, shape (N, n_u)
         Decision inputs.
     slack : numpy.ndarray, shape (N,)
+        State-bound slacks.
+    keepout_slack : numpy.ndarray, shape (N,)
+        Keep-out slacks, m.
     iterations : int
     solve_time : float
         OSQP's own solve time, s.
@@ -57,6 +63,7 @@ class QpResult:
     X: np.ndarray
     U: np.ndarray
     slack: np.ndarray
+    keepout_slack: np.ndarray
     iterations: int
     solve_time: float
 
@@ -81,7 +88,15 @@ class LtvMpcQp:
     soft_scale : numpy.ndarray, shape (len(soft_index),)
         Units of one slack unit for each softened component.
     slack_weight : tuple of float
-        ``(quadratic, linear)`` slack penalty.
+        ``(quadratic, linear)`` penalty of the state-bound slacks.
+    n_keepout : int
+        Keep-out rows per node (``K``); 0 for none. Rows with ``b = -inf`` are inactive.
+    keepout_slack_weight : tuple of float
+        ``(quadratic, linear)`` penalty of the keep-out slacks; the linear (exact) part
+        must exceed the constraint multipliers for the constraints to give way only when
+        they cannot be met.
+    pos_index : tuple of int
+        The three state components the keep-out normals multiply (position).
     settings : dict
         Extra OSQP settings.
     """
@@ -99,6 +114,9 @@ class LtvMpcQp:
         soft_index: tuple[int, ...] = (),
         soft_scale: np.ndarray | None = None,
         slack_weight: tuple[float, float] = (1e4, 1e3),
+        n_keepout: int = 0,
+        keepout_slack_weight: tuple[float, float] = (1.0, 1e4),
+        pos_index: tuple[int, int, int] = (0, 1, 2),
         settings: dict | None = None,
     ) -> None:
         self.n_x, self.n_u, self.N = n_x, n_u, N
@@ -106,8 +124,9 @@ class LtvMpcQp:
         n_soft = len(self.soft_index)
         self.soft_scale = np.ones(n_soft) if soft_scale is None else np.asarray(soft_scale, float)
         nX, nU = N * n_x, N * n_u
-        self.ix, self.iu, self.isl = 0, nX, nX + nU
-        self.n_z = nX + nU + N
+        self.n_ko = int(n_keepout)
+        self.ix, self.iu, self.isl, self.ia = 0, nX, nX + nU, nX + nU + N
+        self.n_z = nX + nU + 2 * N
 
         # --- cost: P is constant, q is updated ------------------------------------------------
         Qd = np.asarray(Q, float).reshape(N, n_x)
@@ -119,9 +138,11 @@ class LtvMpcQp:
         P_blocks.append(sp.csc_matrix(self._P_N))
         P_blocks.append(sp.diags(Rd.ravel()))
         P_blocks.append(sp.diags(np.full(N, slack_weight[0])))
+        P_blocks.append(sp.diags(np.full(N, keepout_slack_weight[0])))
         P = sp.block_diag(P_blocks, format="csc")
         P = sp.triu(P, format="csc")
         self._slack_lin = slack_weight[1]
+        self._ko_lin = keepout_slack_weight[1]
 
         # --- constraints: build the pattern with unique ids, then map the ids -----------------
         rows, cols, vals = [], [], []
@@ -166,10 +187,24 @@ class LtvMpcQp:
                 add([ru, ru], [self.ix + j * n_x + idx, self.isl + j], [1.0, -sc])
                 add([ru + 1, ru + 1], [self.ix + j * n_x + idx, self.isl + j], [1.0, sc])
         r += 2 * N * n_soft
-        # Slack non-negativity.
-        add(r + np.arange(N), self.isl + np.arange(N), np.ones(N))
-        self.r_slack = (r, r + N)
-        r += N
+        # Keep-out rows (j, i): n_ij' p_j + a_j >= b_ij, normals are placeholders.
+        K = self.n_ko
+        self.r_ko = (r, r + N * K)
+        ids_K = np.zeros((N, K, 3), int)
+        pos = np.asarray(pos_index, int)
+        for j in range(N):
+            for i in range(K):
+                rr = r + j * K + i
+                ids = next_id + np.arange(3)
+                next_id += 3
+                ids_K[j, i] = ids
+                add([rr] * 3, self.ix + j * n_x + pos, -ids)
+                add([rr], [self.ia + j], [1.0])
+        r += N * K
+        # Slack non-negativity (both sets).
+        add(r + np.arange(2 * N), self.isl + np.arange(2 * N), np.ones(2 * N))
+        self.r_slack = (r, r + 2 * N)
+        r += 2 * N
         self.n_c = r
 
         rows_, cols_, vals_ = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
@@ -187,12 +222,14 @@ class LtvMpcQp:
         pos_of_id[id_of_pos[id_of_pos > 0]] = np.nonzero(id_of_pos > 0)[0]
         self._pos_A = pos_of_id[ids_A[1:]] if N > 1 else np.zeros((0, n_x, n_x), int)
         self._pos_B = pos_of_id[ids_B]
+        self._pos_K = pos_of_id[ids_K]
         # The placeholders stay 1.0 in the set-up matrix so that no structural entry is
         # an explicit zero that a conversion could drop; solve() overwrites them.
         self._Ax = A.data.copy()
 
         self._q = np.zeros(self.n_z)
-        self._q[self.isl :] = self._slack_lin
+        self._q[self.isl : self.ia] = self._slack_lin
+        self._q[self.ia :] = self._ko_lin
         self._l = np.full(self.n_c, -_OSQP_INF)
         self._u = np.full(self.n_c, _OSQP_INF)
         self._l[self.r_u[0] : self.r_u[1]] = np.tile(np.maximum(u_lo, -_OSQP_INF), N)
@@ -213,6 +250,20 @@ class LtvMpcQp:
         self.solver = osqp.OSQP()
         self.solver.setup(P, self._q, A, self._l, self._u, **opts)
         self._z_warm: np.ndarray | None = None
+
+    def set_keepout(self, normals: np.ndarray, lower: np.ndarray) -> None:
+        """Set the keep-out rows for the next solve.
+
+        Parameters
+        ----------
+        normals : numpy.ndarray, shape (N, K, 3)
+            ``n_ij`` multiplying the position of node j (nodes 1..N).
+        lower : numpy.ndarray, shape (N, K)
+            ``b_ij``; ``-inf`` makes a row inactive.
+        """
+        self._Ax[self._pos_K] = np.where(np.isfinite(lower)[..., None], normals, 0.0)
+        a, b = self.r_ko
+        self._l[a:b] = np.maximum(lower.ravel(), -_OSQP_INF)
 
     def set_soft_bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
         """Set the soft state bounds, arrays of shape (len(soft_index),) or (N, len(soft_index))."""
@@ -288,7 +339,8 @@ class LtvMpcQp:
             ok=ok,
             X=X,
             U=z[self.iu : self.isl].reshape(N, n_u),
-            slack=z[self.isl :],
+            slack=z[self.isl : self.ia],
+            keepout_slack=z[self.ia :],
             iterations=int(info.iter),
             solve_time=float(info.solve_time),
         )

@@ -166,3 +166,42 @@ class SdcModel:
     def xdot(self, x: np.ndarray, du: np.ndarray) -> np.ndarray:
         """``A_c(x) x + B_c du``, the dynamics under the input ``u0 + du``, shape (12,)."""
         return self.A(x) @ x + self.B @ du
+
+
+def position_attitude_jacobian(x: np.ndarray) -> np.ndarray:
+    """``d(R_nb(Theta) v_b) / d(phi, theta, psi)`` at a batch of states.
+
+    The SDC block ``R_BI^T`` makes ``p_n' = R_nb(Theta) v_b`` linear in ``v_b`` with
+    the attitude frozen, so a QP built on it alone cannot see that a heading change
+    turns the velocity. Added to ``A`` along the plan (with the matching affine term)
+    it gives the exact first-order sensitivity of the position to the attitude.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (K, 12)
+
+    Returns
+    -------
+    numpy.ndarray, shape (K, 3, 3)
+        Columns: derivative w.r.t. phi, theta, psi (NED, m/s per rad).
+    """
+    X = np.atleast_2d(np.asarray(x, float))
+    u, v, w = X[:, 3], X[:, 4], X[:, 5]
+    cf, sf = np.cos(X[:, 6]), np.sin(X[:, 6])
+    ct, st = np.cos(X[:, 7]), np.sin(X[:, 7])
+    cp, sp = np.cos(X[:, 8]), np.sin(X[:, 8])
+    # R = Rz(psi) Ry(theta) Rx(phi); a = Rx v, b = Ry a, c = Rz b = R v.
+    a1, a2, a3 = u, cf * v - sf * w, sf * v + cf * w
+    b1, b2, b3 = ct * a1 + st * a3, a2, -st * a1 + ct * a3
+    c1, c2 = cp * b1 - sp * b2, sp * b1 + cp * b2
+    J = np.zeros((X.shape[0], 3, 3))
+    # d/dphi = R (e_x x v) = R [0, -w, v]
+    e2, e3 = -w, v
+    f1, f2, f3 = 0.0, cf * e2 - sf * e3, sf * e2 + cf * e3
+    g1, g2, g3 = ct * f1 + st * f3, f2, -st * f1 + ct * f3
+    J[:, 0, 0], J[:, 1, 0], J[:, 2, 0] = cp * g1 - sp * g2, sp * g1 + cp * g2, g3
+    # d/dtheta = Rz (e_y x b) = Rz [b3, 0, -b1]
+    J[:, 0, 1], J[:, 1, 1], J[:, 2, 1] = cp * b3, sp * b3, -b1
+    # d/dpsi = e_z x (R v) = [-c2, c1, 0]
+    J[:, 0, 2], J[:, 1, 2] = -c2, c1
+    return J

@@ -39,7 +39,8 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_src.controller import ConfigError, MpcController
 from fmu_src.model_description import register_table
-from fmu_src.variables import CONTROLLER_VARIABLES, FmuVar, by_causality
+from fmu_src.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, PLAN_POINTS, FmuVar, by_causality
+from plant.state import INPUT_NAMES, STATE_NAMES
 
 #: Output variable -> attribute of the controller's step result (the six commands come from ``u``).
 _RESULT_FIELDS = {
@@ -52,7 +53,14 @@ _RESULT_FIELDS = {
     "cross_track_error": "cross_track_error",
     "heading_ref": "heading_ref",
     "altitude_ref": "altitude_ref",
+    "min_predicted_separation": "min_predicted_separation",
+    "critical_slot": "critical_slot",
+    "avoidance_active": "avoidance_active",
 }
+#: Plan-point outputs ``planJJ_n_A`` -> (point index, axis index) into ``plan_points``.
+_PLAN_FIELDS = {f"plan{j:02d}_n_{a}": (j, i) for j in range(PLAN_POINTS) for i, a in enumerate("xyz")}
+#: Obstacle slot inputs, in the column order of :func:`fmu_src.avoidance.parse_obstacles`.
+_OBS_COLUMNS = ("active", "kind", "p_n_x", "p_n_y", "p_n_z", "v_n_x", "v_n_y", "v_n_z", "radius")
 _CASTS = {"Real": float, "Integer": int, "Boolean": bool}
 
 
@@ -64,15 +72,18 @@ class UavMpcController(Fmi2Slave):
 
     _PARAMS = tuple(by_causality(CONTROLLER_VARIABLES, "parameter"))
     _TUNABLE = tuple(v.name for v in _PARAMS if v.variability == "tunable")
-    _INPUTS = tuple(v.name for v in by_causality(CONTROLLER_VARIABLES, "input"))
+    _INPUTS = STATE_NAMES
+    _OBS_INPUTS = tuple(f"obs{i}_{c}" for i in range(MAX_OBSTACLES) for c in _OBS_COLUMNS)
     _OUTPUTS = tuple(by_causality(CONTROLLER_VARIABLES, "output"))
-    _COMMANDS = tuple(v.name for v in _OUTPUTS if v.name not in _RESULT_FIELDS)
+    _COMMANDS = INPUT_NAMES
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._values: dict[str, Any] = {}
         register_table(self, CONTROLLER_VARIABLES, self._values, on_set=self._on_set)
-        if len(self._COMMANDS) != 6 or set(_RESULT_FIELDS) - {v.name for v in self._OUTPUTS}:
+        names = {v.name for v in CONTROLLER_VARIABLES}
+        expected = set(self._COMMANDS) | set(_RESULT_FIELDS) | set(_PLAN_FIELDS)
+        if expected != {v.name for v in self._OUTPUTS} or not set(self._OBS_INPUTS) <= names:
             raise RuntimeError("controller outputs of the variable table do not match the adapter")
         self._ctrl: MpcController | None = None
         self._t_start = 0.0
@@ -146,7 +157,8 @@ class UavMpcController(Fmi2Slave):
                 )
             if current_time >= self._t_start + self._k_next * ts - 1e-9 * ts:
                 x = np.array([self._values[n] for n in self._INPUTS], dtype=float)
-                res = self._ctrl.step(float(current_time), x)
+                obs = np.array([float(self._values[n]) for n in self._OBS_INPUTS]).reshape(MAX_OBSTACLES, -1)
+                res = self._ctrl.step(float(current_time), x, obs)
                 for msg in res.messages:
                     self.log(msg, Fmi2Status.warning)
                 self._publish(res)
@@ -167,6 +179,9 @@ class UavMpcController(Fmi2Slave):
         for v in self._OUTPUTS:
             if v.name in _RESULT_FIELDS:
                 self._values[v.name] = _CASTS[v.type](getattr(res, _RESULT_FIELDS[v.name]))
+            elif v.name in _PLAN_FIELDS:
+                j, i = _PLAN_FIELDS[v.name]
+                self._values[v.name] = float(res.plan_points[j, i])
 
     def _on_set(self, var: FmuVar, value: Any) -> None:
         if self._ctrl is not None and var.causality == "parameter" and var.variability == "fixed":

@@ -2,7 +2,7 @@
 
 Wiring only: the variables come from :data:`fmu_src.variables.PLANT_VARIABLES`, the maths
 from :mod:`plant`. Inputs are the body force and moment ``F_b``, ``M_b`` (held over a
-communication step); outputs are the 12 states and the airspeed, valid from the end of
+communication step); outputs are the 12 states, the NED velocity and the airspeed, valid from the end of
 initialisation on.
 
 Errors
@@ -30,8 +30,7 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_src.model_description import register_table
 from fmu_src.variables import PLANT_VARIABLES, FmuVar, by_causality
-from plant.integrators import RigidBodyPlant, airspeed, plant_from_parameters
-from plant.state import STATE_NAMES
+from plant.integrators import OUTPUT_NAMES, RigidBodyPlant, plant_from_parameters, plant_outputs
 
 
 class PlantConfigError(ValueError):
@@ -173,10 +172,8 @@ class UavPlant(Fmi2Slave):
         self._values[var.name] = value
 
     def _update_outputs(self) -> None:
-        x = self._plant.x
-        for name, value in zip(STATE_NAMES, x):
+        for name, value in zip(OUTPUT_NAMES, plant_outputs(self._plant)):
             self._values[name] = float(value)
-        self._values["airspeed"] = airspeed(self._plant)
 
     # --- FMU state (includes the hidden 13-vector of the integrator) ----------------------
 

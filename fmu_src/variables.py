@@ -14,6 +14,12 @@ from plant.state import INPUTS, STATES
 
 #: Capacity of the mission table on the controller FMU.
 MAX_WAYPOINTS = 16
+#: Number of obstacle / intruder input slots on the controller FMU.
+MAX_OBSTACLES = 8
+#: Number of points of the predicted plan published as outputs (for animations).
+PLAN_POINTS = 12
+#: Kind codes of an obstacle slot.
+OBSTACLE_KINDS = {0: "sphere (or moving intruder)", 1: "vertical cylinder (infinite height)"}
 
 
 @dataclass(frozen=True)
@@ -96,7 +102,12 @@ PLANT_VARIABLES: tuple[FmuVar, ...] = tuple(
     ]
     + _input_vars("input", "continuous")
     + _state_vars("output", "continuous")
-    + [FmuVar("airspeed", "output", "continuous", "m/s", "magnitude of the air-relative velocity", 0.0)]
+    + [
+        FmuVar("v_n_x", "output", "continuous", "m/s", "velocity w.r.t. ground, north, NED", 0.0),
+        FmuVar("v_n_y", "output", "continuous", "m/s", "velocity w.r.t. ground, east, NED", 0.0),
+        FmuVar("v_n_z", "output", "continuous", "m/s", "velocity w.r.t. ground, down, NED", 0.0),
+        FmuVar("airspeed", "output", "continuous", "m/s", "magnitude of the air-relative velocity", 0.0),
+    ]
 )
 
 # --- controller FMU -----------------------------------------------------------------------
@@ -122,6 +133,18 @@ CONTROLLER_TUNING: list[FmuVar] = [
         "fixed",
         "",
         "0: SDC frozen at x_k (paper), 1: SDC along the shifted previous plan (LTV)",
+        1,
+        "Integer",
+        0,
+        1,
+    ),
+    FmuVar(
+        "attitude_coupling",
+        "parameter",
+        "fixed",
+        "",
+        "1: the position rows also carry d(R_nb v_b)/dTheta along the plan, so the QP sees that a heading "
+        "change moves the aircraft (turns by banking instead of slipping); 0: SDC block R_BI^T only",
         1,
         "Integer",
         0,
@@ -201,6 +224,57 @@ CONTROLLER_TUNING: list[FmuVar] = [
     FmuVar("w_rate", "parameter", "fixed", "", "state weight on body-rate error, per (rad/s)^2 s", 5.0, min=0.0),
     FmuVar("w_input", "parameter", "fixed", "", "weight on inputs normalised by their range, per s", 10.0, min=0.0),
     FmuVar("qp_max_iter", "parameter", "fixed", "", "OSQP iteration limit per sample", 400, "Integer", 10, 100000),
+    FmuVar(
+        "avoidance_enabled",
+        "parameter",
+        "fixed",
+        "",
+        "1: keep-out constraints from the obstacle slots, 0: ignore them",
+        1,
+        "Integer",
+        0,
+        1,
+    ),
+    FmuVar(
+        "safety_distance",
+        "parameter",
+        "fixed",
+        "m",
+        "separation to keep from every obstacle surface / aircraft",
+        150.0,
+        min=0.0,
+        max=1e4,
+    ),
+    FmuVar(
+        "safety_margin",
+        "parameter",
+        "fixed",
+        "m",
+        "extra buffer on the keep-out constraints (they hold at nodes only)",
+        15.0,
+        min=0.0,
+        max=1e4,
+    ),
+    FmuVar(
+        "w_avoid_slack",
+        "parameter",
+        "fixed",
+        "",
+        "L1 penalty per metre of keep-out violation (exact penalty)",
+        1e4,
+        min=1.0,
+    ),
+    FmuVar(
+        "right_of_way_band",
+        "parameter",
+        "fixed",
+        "",
+        "near-symmetric encounters (|lateral offset| below this "
+        "fraction of the keep-out radius) are resolved by passing right of the obstacle",
+        0.3,
+        min=0.0,
+        max=1.0,
+    ),
 ]
 
 MISSION: list[FmuVar] = [
@@ -233,6 +307,32 @@ STATUS_CODES = {
     5: "non-finite input and no plan: trim level flight applied",
 }
 
+OBSTACLE_INPUTS: list[FmuVar] = []
+for _i in range(MAX_OBSTACLES):
+    OBSTACLE_INPUTS += [
+        FmuVar(f"obs{_i}_active", "input", "discrete", "", f"slot {_i} is in use", False, "Boolean"),
+        FmuVar(
+            f"obs{_i}_kind",
+            "input",
+            "discrete",
+            "",
+            f"slot {_i} kind: " + "; ".join(f"{k}: {v}" for k, v in OBSTACLE_KINDS.items()),
+            0,
+            "Integer",
+            0,
+            1,
+        ),
+        FmuVar(f"obs{_i}_p_n_x", "input", "continuous", "m", f"slot {_i} centre north, NED", 0.0),
+        FmuVar(f"obs{_i}_p_n_y", "input", "continuous", "m", f"slot {_i} centre east, NED", 0.0),
+        FmuVar(
+            f"obs{_i}_p_n_z", "input", "continuous", "m", f"slot {_i} centre down, NED (unused for a cylinder)", 0.0
+        ),
+        FmuVar(f"obs{_i}_v_n_x", "input", "continuous", "m/s", f"slot {_i} velocity north, NED", 0.0),
+        FmuVar(f"obs{_i}_v_n_y", "input", "continuous", "m/s", f"slot {_i} velocity east, NED", 0.0),
+        FmuVar(f"obs{_i}_v_n_z", "input", "continuous", "m/s", f"slot {_i} velocity down, NED", 0.0),
+        FmuVar(f"obs{_i}_radius", "input", "discrete", "m", f"slot {_i} radius (0 for an aircraft)", 0.0, min=0.0),
+    ]
+
 CONTROLLER_OUTPUTS: list[FmuVar] = _input_vars("output", "discrete") + [
     FmuVar("status", "output", "discrete", "", "; ".join(f"{k}: {v}" for k, v in STATUS_CODES.items()), 0, "Integer"),
     FmuVar("qp_iterations", "output", "discrete", "", "OSQP iterations of the last sample", 0, "Integer"),
@@ -243,10 +343,45 @@ CONTROLLER_OUTPUTS: list[FmuVar] = _input_vars("output", "discrete") + [
     FmuVar("cross_track_error", "output", "discrete", "m", "signed horizontal distance right of the active leg", 0.0),
     FmuVar("heading_ref", "output", "discrete", "rad", "heading commanded by the guidance", 0.0),
     FmuVar("altitude_ref", "output", "discrete", "m", "altitude commanded by the guidance", 0.0),
+    FmuVar(
+        "min_predicted_separation",
+        "output",
+        "discrete",
+        "m",
+        "smallest predicted distance to an active slot's surface over the horizon (1e9 if none)",
+        1e9,
+    ),
+    FmuVar(
+        "critical_slot",
+        "output",
+        "discrete",
+        "",
+        "slot of the smallest predicted separation, -1 if none",
+        -1,
+        "Integer",
+    ),
+    FmuVar("avoidance_active", "output", "discrete", "", "a keep-out constraint shapes the plan", False, "Boolean"),
 ]
+for _j in range(PLAN_POINTS):
+    CONTROLLER_OUTPUTS += [
+        FmuVar(
+            f"plan{_j:02d}_n_{a}",
+            "output",
+            "discrete",
+            "m",
+            f"predicted position {_j} of the MPC plan, {axis}, NED",
+            0.0,
+        )
+        for a, axis in zip("xyz", ("north", "east", "down"))
+    ]
 
 CONTROLLER_VARIABLES: tuple[FmuVar, ...] = tuple(
-    _airframe_parameters("") + CONTROLLER_TUNING + MISSION + _state_vars("input", "continuous") + CONTROLLER_OUTPUTS
+    _airframe_parameters("")
+    + CONTROLLER_TUNING
+    + MISSION
+    + _state_vars("input", "continuous")
+    + OBSTACLE_INPUTS
+    + CONTROLLER_OUTPUTS
 )
 
 

@@ -36,9 +36,9 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-from fmu_src.variables import CONTROLLER_VARIABLES, PLANT_VARIABLES, FmuVar, by_causality
+from fmu_src.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, PLANT_VARIABLES, FmuVar, by_causality
 from orchestrator.scenario import Scenario
-from plant.integrators import airspeed, plant_from_parameters
+from plant.integrators import plant_from_parameters, plant_outputs
 
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 
@@ -83,7 +83,7 @@ class FmuComponent:
         for n in self.inputs + self.outputs + list(parameters):
             if n not in self._vr:
                 raise MasterError(f"{self.fmu_path.name}: has no variable {n!r}")
-        self._in_vr = [self._vr[n][0] for n in self.inputs]
+        self._setters: dict[tuple, list] = {}
         self._out_groups = {}
         for i, n in enumerate(self.outputs):
             vr, typ = self._vr[n]
@@ -148,9 +148,24 @@ class FmuComponent:
         except Exception as exc:  # instantiate raises a plain Exception
             raise MasterError(f"{self.name} ({self.fmu_path.name}): {what} at t = {t:.6g} s failed: {exc}") from None
 
-    def set_inputs(self, values: np.ndarray, t: float) -> None:
-        """Set all inputs, in the order of :attr:`inputs`."""
-        self._call("setReal", t, lambda: self.fmu.setReal(self._in_vr, [float(v) for v in values]))
+    def set_inputs(self, names: list[str], values: np.ndarray, t: float) -> None:
+        """Set inputs by name (Real, Integer and Boolean each in one batched call)."""
+        key = tuple(names)
+        groups = self._setters.get(key)
+        if groups is None:  # value references and types of this name list, computed once
+            groups = []
+            for typ, setter, cast in (
+                ("Real", self.fmu.setReal, float),
+                ("Integer", self.fmu.setInteger, int),
+                ("Boolean", self.fmu.setBoolean, bool),
+            ):
+                idx = [i for i, n in enumerate(names) if self._vr[n][1] == typ]
+                if idx:
+                    groups.append((typ, setter, cast, np.array(idx), [self._vr[names[i]][0] for i in idx]))
+            self._setters[key] = groups
+        for typ, setter, cast, idx, vrs in groups:
+            vals = [cast(v) for v in values[idx]]
+            self._call(f"set{typ}", t, lambda s=setter, r=vrs, v=vals: s(r, v))
 
     def get_outputs(self, t: float) -> np.ndarray:
         """All outputs as floats, in the order of :attr:`outputs`."""
@@ -189,13 +204,15 @@ class PythonPlantComponent:
             raise MasterError(f"{instance_name} (Python plant): {exc}") from None
         self._u = np.zeros(len(self.inputs))
 
-    def set_inputs(self, values: np.ndarray, t: float) -> None:
-        """Set the force/moment inputs (N, N m)."""
+    def set_inputs(self, names: list[str], values: np.ndarray, t: float) -> None:
+        """Set the force/moment inputs (N, N m); ``names`` must be :attr:`inputs`."""
+        if list(names) != self.inputs:
+            raise MasterError(f"{self.name}: inputs must be set all at once, in the order {self.inputs}")
         self._u = np.asarray(values, float)
 
     def get_outputs(self, t: float) -> np.ndarray:
-        """The 12 states and the airspeed."""
-        return np.append(self.plant.x, airspeed(self.plant))
+        """The 12 states, the NED velocity and the airspeed."""
+        return plant_outputs(self.plant)
 
     def do_step(self, t: float, h: float) -> None:
         """Advance the plant by ``h`` s."""
@@ -217,12 +234,24 @@ class AircraftRecord:
     controller_parameters: dict = field(default_factory=dict)
     waypoints_ned: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     log: list[LogRecord] = field(default_factory=list)
+    avoid: bool = True
 
     def signal(self, name: str) -> np.ndarray:
         """One recorded output by name, shape (n_points,)."""
         if name in self.plant_names:
             return self.plant[:, self.plant_names.index(name)]
         return self.controller[:, self.controller_names.index(name)]
+
+
+@dataclass
+class ObjectRecord:
+    """Recorded trajectory of an intruder or obstacle."""
+
+    name: str
+    kind: str
+    role: str
+    radius: float
+    position: np.ndarray  # (n_points, 3), NED, m
 
 
 @dataclass
@@ -233,6 +262,7 @@ class RunResult:
     time: np.ndarray
     aircraft: list[AircraftRecord]
     wall_time: float
+    objects: list[ObjectRecord] = field(default_factory=list)
 
     @property
     def real_time_factor(self) -> float:
@@ -248,6 +278,61 @@ def _connect(src: list[str], dst: list[str], what: str) -> np.ndarray:
     return np.array([src.index(n) for n in dst])
 
 
+#: Controller inputs that carry the obstacle slots, slot-major, in the column order of
+#: :func:`fmu_src.avoidance.parse_obstacles`.
+OBSTACLE_INPUTS = tuple(
+    f"obs{i}_{c}"
+    for i in range(MAX_OBSTACLES)
+    for c in ("active", "kind", "p_n_x", "p_n_y", "p_n_z", "v_n_x", "v_n_y", "v_n_z", "radius")
+)
+
+
+class _World:
+    """Everything an avoiding controller may see, at one communication point."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.names = [a.name for a in scenario.aircraft] + [o.name for o in scenario.objects]
+        n = len(self.names)
+        self.p = np.zeros((n, 3))
+        self.v = np.zeros((n, 3))
+        self.radius = np.array([0.0] * len(scenario.aircraft) + [o.radius for o in scenario.objects])
+        self.kind = np.array([0] * len(scenario.aircraft) + [int(o.kind == "cylinder") for o in scenario.objects])
+        self._obj_v = np.array([o.velocity_ned for o in scenario.objects], float).reshape(-1, 3)
+        self._obj_p0 = np.array([o.position_ned for o in scenario.objects], float).reshape(-1, 3)
+        n_ac = len(scenario.aircraft)
+        # Who sees whom: by name, default everything but oneself.
+        self.visible = []
+        for i, ac in enumerate(scenario.aircraft):
+            seen = [k for k in range(n) if k != i] if ac.sees is None else [self.names.index(nm) for nm in ac.sees]
+            self.visible.append(np.array(seen, int))
+        self.n_ac = n_ac
+
+    def update(self, t: float, plant_outputs: list[np.ndarray], p_idx: np.ndarray, v_idx: np.ndarray) -> None:
+        """Positions and velocities of every aircraft and object at time ``t``."""
+        for i, y in enumerate(plant_outputs):
+            self.p[i] = y[p_idx]
+            self.v[i] = y[v_idx]
+        self.p[self.n_ac :] = self._obj_p0 + t * self._obj_v
+        self.v[self.n_ac :] = self._obj_v
+
+    def slots(self, i: int) -> np.ndarray:
+        """Obstacle-slot input values of aircraft ``i``: its nearest visible objects, flattened."""
+        seen = self.visible[i]
+        d = self.p[seen] - self.p[i]
+        d[self.kind[seen] == 1, 2] = 0.0
+        dist = np.linalg.norm(d, axis=1) - self.radius[seen]
+        chosen = seen[np.argsort(dist)[:MAX_OBSTACLES]]
+        out = np.zeros((MAX_OBSTACLES, 9))
+        m = len(chosen)
+        out[:m, 0] = 1.0
+        out[:m, 1] = self.kind[chosen]
+        out[:m, 2:5] = self.p[chosen]
+        out[:m, 5:8] = self.v[chosen]
+        out[:m, 8] = self.radius[chosen]
+        return out.ravel()
+
+
 def run(
     scenario: Scenario,
     controller_fmu: Path,
@@ -255,6 +340,10 @@ def run(
     progress: bool = True,
 ) -> RunResult:
     """Co-simulate a scenario.
+
+    Each aircraft is a controller FMU instance and a plant (FMU instance or Python
+    model). Avoiding controllers get, at every step, their nearest visible aircraft,
+    intruders and obstacles in their obstacle slots (at most ``MAX_OBSTACLES``).
 
     Parameters
     ----------
@@ -280,44 +369,61 @@ def run(
             else:
                 plant = PythonPlantComponent(f"{ac.name}_plant", ac.plant_parameters())
             pairs.append((ac, ctrl, plant))
+        state_names = [n for n in pairs[0][1].inputs if n not in OBSTACLE_INPUTS]
         wiring = [
             (
-                _connect(p.outputs, c.inputs, f"{p.name} -> {c.name}"),
+                _connect(p.outputs, state_names, f"{p.name} -> {c.name}"),
                 _connect(c.outputs, p.inputs, f"{c.name} -> {p.name}"),
             )
             for _, c, p in pairs
         ]
+        p_outputs = pairs[0][2].outputs
+        p_idx = _connect(p_outputs, ["p_n_x", "p_n_y", "p_n_z"], "positions")
+        v_idx = _connect(p_outputs, ["v_n_x", "v_n_y", "v_n_z"], "velocities")
+        world = _World(scenario)
+        ctrl_inputs = state_names + list(OBSTACLE_INPUTS)
         rec_p = [np.empty((n_steps + 1, len(p.outputs))) for _, _, p in pairs]
         rec_c = [np.empty((n_steps + 1, len(c.outputs))) for _, c, _ in pairs]
+        rec_o = np.empty((n_steps + 1, len(scenario.objects), 3))
         # Initial outputs, propagated so that the first step sees consistent inputs.
         y_p = [p.get_outputs(0.0) for _, _, p in pairs]
         y_c = [c.get_outputs(0.0) for _, c, _ in pairs]
+        world.update(0.0, y_p, p_idx, v_idx)
         for i in range(len(pairs)):
             rec_p[i][0], rec_c[i][0] = y_p[i], y_c[i]
+        rec_o[0] = world.p[world.n_ac :]
+
+        def controller_inputs(i: int) -> np.ndarray:
+            return np.concatenate([y_p[i][wiring[i][0]], world.slots(i)])
+
         t_wall = time.perf_counter()
         next_report = 0.1
         for k in range(n_steps):
             t = k * h
             if sim.ordering == "gauss-seidel":
-                for i, (_, c, p) in enumerate(pairs):
-                    c.set_inputs(y_p[i][wiring[i][0]], t)
+                # Controllers first, on the plant outputs at t; then the plants with the new commands.
+                for i, (_, c, _) in enumerate(pairs):
+                    c.set_inputs(ctrl_inputs, controller_inputs(i), t)
                     c.do_step(t, h)
                     y_c[i] = c.get_outputs(t + h)
-                    p.set_inputs(y_c[i][wiring[i][1]], t)
+                for i, (_, _c, p) in enumerate(pairs):
+                    p.set_inputs(p.inputs, y_c[i][wiring[i][1]], t)
                     p.do_step(t, h)
                     y_p[i] = p.get_outputs(t + h)
             else:  # Jacobi: every input from the previous communication point
                 for i, (_, c, p) in enumerate(pairs):
-                    c.set_inputs(y_p[i][wiring[i][0]], t)
-                    p.set_inputs(y_c[i][wiring[i][1]], t)
+                    c.set_inputs(ctrl_inputs, controller_inputs(i), t)
+                    p.set_inputs(p.inputs, y_c[i][wiring[i][1]], t)
                 for _, c, p in pairs:
                     c.do_step(t, h)
                     p.do_step(t, h)
                 for i, (_, c, p) in enumerate(pairs):
                     y_c[i] = c.get_outputs(t + h)
                     y_p[i] = p.get_outputs(t + h)
+            world.update(t + h, y_p, p_idx, v_idx)
             for i in range(len(pairs)):
                 rec_p[i][k + 1], rec_c[i][k + 1] = y_p[i], y_c[i]
+            rec_o[k + 1] = world.p[world.n_ac :]
             if progress and (k + 1) / n_steps >= next_report:
                 rate = (k + 1) * h / max(time.perf_counter() - t_wall, 1e-9)
                 print(
@@ -340,10 +446,16 @@ def run(
             controller_parameters=ac.controller_parameters(),
             waypoints_ned=np.array(ac.waypoints_ned, float).reshape(-1, 3),
             log=c.log + p.log,
+            avoid=ac.avoid,
         )
         for i, (ac, c, p) in enumerate(pairs)
     ]
-    return RunResult(scenario=scenario, time=np.arange(n_steps + 1) * h, aircraft=records, wall_time=wall)
+    objects = [
+        ObjectRecord(o.name, o.kind, o.role, o.radius, rec_o[:, j].copy()) for j, o in enumerate(scenario.objects)
+    ]
+    return RunResult(
+        scenario=scenario, time=np.arange(n_steps + 1) * h, aircraft=records, wall_time=wall, objects=objects
+    )
 
 
 def write_results(result: RunResult, out_dir: Path) -> list[Path]:

@@ -16,8 +16,12 @@ Example::
     ordering = "gauss-seidel"  # or "jacobi"
     plant = "fmu"              # or "python"
 
+    safety_distance = 150.0    # m, for every controller and for the metrics
+
     [[aircraft]]
     name = "uav1"
+    avoid = true                          # false: flies its mission, ignores the others
+    sees = ["intruder1", "tower"]         # optional; default: every other object
     position_ned = [0.0, 0.0, -1000.0]    # m
     speed = 75.0                          # m/s along body x
     heading_deg = 0.0                     # or heading = <rad>
@@ -26,6 +30,21 @@ Example::
     speed_cmd = 75.0
     [aircraft.plant]                      # plant FMU parameters by name
     wind_n_x = 0.0
+
+    [[intruder]]                          # non-cooperative, constant velocity
+    name = "intruder1"
+    position_ned = [6000.0, 0.0, -1000.0]
+    velocity_ned = [-75.0, 0.0, 0.0]      # m/s
+
+    [[obstacle]]
+    name = "tower"
+    kind = "cylinder"                     # or "sphere"
+    position_ned = [3000.0, 200.0, 0.0]   # centre (sphere) / axis point (cylinder)
+    radius = 50.0                         # m
+    velocity_ned = [0.0, 0.0, 0.0]        # optional
+
+An intruder that flies waypoints is an ``[[aircraft]]`` with ``avoid = false``. An
+obstacle or intruder that starts inside an aircraft's safety distance is an error.
 """
 
 from __future__ import annotations
@@ -54,12 +73,42 @@ class ScenarioError(ValueError):
 
 @dataclass
 class Simulation:
-    """Simulation settings: stop time and step (s), ordering, plant kind."""
+    """Simulation settings: stop time and step (s), ordering, plant kind, safety distance (m)."""
 
     stop_time: float = 260.0
     step: float = 0.1
     ordering: str = "gauss-seidel"
     plant: str = "fmu"
+    safety_distance: float = 150.0
+
+
+@dataclass
+class MovingObject:
+    """A constant-velocity object: an intruder or an obstacle (SI, NED).
+
+    Attributes
+    ----------
+    name : str
+    kind : {"sphere", "cylinder"}
+    position_ned : tuple of float
+        Position at t = 0 (centre, or a point on the axis of a cylinder), m.
+    velocity_ned : tuple of float
+        m/s.
+    radius : float
+        m (0 for an intruder aircraft).
+    role : {"intruder", "obstacle"}
+    """
+
+    name: str
+    kind: str
+    position_ned: tuple[float, float, float]
+    velocity_ned: tuple[float, float, float]
+    radius: float
+    role: str
+
+    def position(self, t: float) -> tuple[float, float, float]:
+        """Position at time ``t`` s, NED, m."""
+        return tuple(p + v * t for p, v in zip(self.position_ned, self.velocity_ned))  # type: ignore[return-value]
 
 
 @dataclass
@@ -73,10 +122,15 @@ class Aircraft:
     waypoints_ned: list[tuple[float, float, float]]
     controller: dict[str, float] = field(default_factory=dict)
     plant: dict[str, float] = field(default_factory=dict)
+    avoid: bool = True
+    sees: list[str] | None = None
+    safety_distance: float = 150.0
 
     def controller_parameters(self) -> dict[str, float]:
-        """Controller FMU parameter values: overrides plus the mission table."""
-        values: dict[str, float] = dict(self.controller)
+        """Controller FMU parameter values: overrides plus the mission table and avoidance switch."""
+        values: dict[str, float] = {"safety_distance": self.safety_distance}
+        values.update(self.controller)
+        values["avoidance_enabled"] = int(self.avoid)
         values["wp_count"] = len(self.waypoints_ned)
         for i, wp in enumerate(self.waypoints_ned):
             for axis, c in zip("xyz", wp):
@@ -99,7 +153,13 @@ class Scenario:
     description: str
     simulation: Simulation
     aircraft: list[Aircraft]
+    objects: list[MovingObject] = field(default_factory=list)
     source: str = "<memory>"
+
+    def set_avoidance(self, on: bool) -> None:
+        """Switch avoidance on or off for every aircraft that avoids by default."""
+        for ac in self.aircraft:
+            ac.avoid = on and ac.avoid
 
 
 class _Checker:
@@ -136,6 +196,16 @@ class _Checker:
             self.fail(path, v, "must be a list of 3 numbers [north, east, down] in m")
         return tuple(self.number(c, f"{path}[{i}]") for i, c in enumerate(v))  # type: ignore[return-value]
 
+    def boolean(self, v: Any, path: str) -> bool:
+        if not isinstance(v, bool):
+            self.fail(path, v, "must be true or false")
+        return v
+
+    def names(self, v: Any, path: str) -> list[str]:
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            self.fail(path, v, "must be a list of names")
+        return list(v)
+
     def choice(self, v: Any, path: str, options: tuple[str, ...]) -> str:
         if v not in options:
             self.fail(path, v, f"must be one of {list(options)}")
@@ -155,14 +225,14 @@ class _Checker:
 def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
     """Validate a scenario given as a dict (the parsed TOML)."""
     c = _Checker(source)
-    c.table(data, "", {"name", "description", "simulation", "aircraft"}, {"aircraft"})
+    c.table(data, "", {"name", "description", "simulation", "aircraft", "intruder", "obstacle"}, {"aircraft"})
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:
         c.fail("name", name, "must be a non-empty string")
     description = data.get("description", "")
     if not isinstance(description, str):
         c.fail("description", description, "must be a string")
-    s = c.table(data.get("simulation", {}), "simulation", {"stop_time", "step", "ordering", "plant"})
+    s = c.table(data.get("simulation", {}), "simulation", {"stop_time", "step", "ordering", "plant", "safety_distance"})
     sim = Simulation()
     if "stop_time" in s:
         sim.stop_time = c.number(s["stop_time"], "simulation.stop_time", 0.0, lo_open=True)
@@ -172,6 +242,8 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
         sim.ordering = c.choice(s["ordering"], "simulation.ordering", ORDERINGS)
     if "plant" in s:
         sim.plant = c.choice(s["plant"], "simulation.plant", PLANT_KINDS)
+    if "safety_distance" in s:
+        sim.safety_distance = c.number(s["safety_distance"], "simulation.safety_distance", 0.0, 1e4)
     if sim.stop_time < sim.step:
         c.fail("simulation.stop_time", sim.stop_time, f"must be >= simulation.step = {sim.step}")
 
@@ -182,7 +254,18 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
     names = set()
     for i, a in enumerate(ac_list):
         p = f"aircraft[{i}]"
-        keys = {"name", "position_ned", "speed", "heading", "heading_deg", "waypoints_ned", "controller", "plant"}
+        keys = {
+            "name",
+            "position_ned",
+            "speed",
+            "heading",
+            "heading_deg",
+            "waypoints_ned",
+            "controller",
+            "plant",
+            "avoid",
+            "sees",
+        }
         c.table(a, p, keys, {"position_ned", "waypoints_ned"})
         nm = a.get("name", f"uav{i + 1}")
         if not isinstance(nm, str) or not nm.isidentifier():
@@ -219,9 +302,77 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
                 waypoints_ned=wp,
                 controller=c.overrides(a.get("controller", {}), f"{p}.controller", _CTRL_PARAMS, _CTRL_RESERVED),
                 plant=c.overrides(a.get("plant", {}), f"{p}.plant", _PLANT_PARAMS, _PLANT_RESERVED),
+                avoid=c.boolean(a.get("avoid", True), f"{p}.avoid"),
+                sees=c.names(a["sees"], f"{p}.sees") if "sees" in a else None,
+                safety_distance=sim.safety_distance,
             )
         )
-    return Scenario(name=name, description=description, simulation=sim, aircraft=aircraft, source=source)
+    objects = []
+    for role in ("intruder", "obstacle"):
+        items = data.get(role, [])
+        if not isinstance(items, list):
+            c.fail(role, items, f"must be an array of tables ([[{role}]])")
+        for i, o in enumerate(items):
+            p = f"{role}[{i}]"
+            keys = {"name", "position_ned", "velocity_ned", "radius"} | ({"kind"} if role == "obstacle" else set())
+            c.table(o, p, keys, {"position_ned"} | ({"velocity_ned"} if role == "intruder" else {"radius"}))
+            nm = o.get("name", f"{role}{i + 1}")
+            if not isinstance(nm, str) or not nm.isidentifier():
+                c.fail(f"{p}.name", nm, "must be an identifier (letters, digits, underscore)")
+            if nm in names:
+                c.fail(f"{p}.name", nm, "must be unique among aircraft, intruders and obstacles")
+            names.add(nm)
+            kind = c.choice(o.get("kind", "sphere"), f"{p}.kind", ("sphere", "cylinder"))
+            objects.append(
+                MovingObject(
+                    name=nm,
+                    kind=kind,
+                    position_ned=c.vector3(o["position_ned"], f"{p}.position_ned"),
+                    velocity_ned=c.vector3(o.get("velocity_ned", [0.0, 0.0, 0.0]), f"{p}.velocity_ned"),
+                    radius=c.number(o.get("radius", 0.0), f"{p}.radius", 0.0, 1e5),
+                    role=role,
+                )
+            )
+    for i, ac in enumerate(aircraft):
+        for nm in ac.sees or []:
+            if nm not in names or nm == ac.name:
+                c.fail(
+                    f"aircraft[{i}].sees",
+                    nm,
+                    f"names no other aircraft, intruder or obstacle; known: {sorted(names - {ac.name})}",
+                )
+    _check_initial_separation(c, aircraft, objects, sim.safety_distance)
+    return Scenario(
+        name=name, description=description, simulation=sim, aircraft=aircraft, objects=objects, source=source
+    )
+
+
+def surface_distance(p: tuple, o: MovingObject, t: float = 0.0) -> float:
+    """Distance from a point to an object's surface at time ``t`` (horizontal for a cylinder), m."""
+    q = o.position(t)
+    dz = 0.0 if o.kind == "cylinder" else p[2] - q[2]
+    return math.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + dz * dz) - o.radius
+
+
+def _check_initial_separation(c: _Checker, aircraft: list[Aircraft], objects: list[MovingObject], d: float) -> None:
+    """Nothing may start inside the safety distance of an aircraft (the conflict would be unavoidable)."""
+    for i, a in enumerate(aircraft):
+        for o in objects:
+            sep = surface_distance(a.position_ned, o)
+            if sep < d:
+                c.fail(
+                    f"{o.role}[{[x for x in objects if x.role == o.role].index(o)}].position_ned",
+                    list(o.position_ned),
+                    f"starts {sep:.1f} m from aircraft '{a.name}', inside the safety distance {d} m",
+                )
+        for b in aircraft[i + 1 :]:
+            sep = math.dist(a.position_ned, b.position_ned)
+            if sep < d:
+                c.fail(
+                    f"aircraft[{aircraft.index(b)}].position_ned",
+                    list(b.position_ned),
+                    f"starts {sep:.1f} m from aircraft '{a.name}', inside the safety distance {d} m",
+                )
 
 
 def shipped_scenarios() -> dict[str, Path]:

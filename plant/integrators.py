@@ -8,6 +8,7 @@ import numpy as np
 
 from plant.dynamics import f_quat, internal_from_state, saturate, state_from_internal
 from plant.params import AirframeParams
+from plant.state import STATE_NAMES as STATE_NAMES_
 
 
 def rk4_step(fun: Callable[[np.ndarray], np.ndarray], s: np.ndarray, dt: float) -> np.ndarray:
@@ -104,6 +105,24 @@ def plant_from_parameters(values: dict[str, float]) -> RigidBodyPlant:
     return RigidBodyPlant(
         airframe, x0, wind_n=wind if np.any(wind) else None, max_substep=float(values.get("max_substep", 0.025))
     )
+
+
+#: Names of :func:`plant_outputs`, in order.
+OUTPUT_NAMES = (*STATE_NAMES_, "v_n_x", "v_n_y", "v_n_z", "airspeed")
+
+
+def plant_outputs(plant: RigidBodyPlant) -> np.ndarray:
+    """Everything the plant publishes: 12 states, NED velocity (m/s), airspeed (m/s).
+
+    Returns
+    -------
+    numpy.ndarray, shape (16,)
+        In the order of :data:`OUTPUT_NAMES`.
+    """
+    from plant.dynamics import quat_to_rotation
+
+    v_n = quat_to_rotation(plant.s[6:10]) @ plant.s[3:6]
+    return np.concatenate([plant.x, v_n, [airspeed(plant)]])
 
 
 def airspeed(plant: RigidBodyPlant) -> float:

@@ -1,0 +1,167 @@
+"""Keep-out constraints for obstacles, intruders and other aircraft.
+
+Each active slot is a sphere (a moving intruder is a sphere with a velocity) or a
+vertical cylinder of infinite height. Its centre is predicted along the horizon at
+constant velocity. At every node ``j`` the keep-out region is linearised about the
+previous plan's position ``pbar_j``::
+
+    n_ij' p_j >= n_ij' o_ij + r_i + d_safe + margin,
+    n_ij = (pbar_j - o_ij) / |pbar_j - o_ij|        (horizontal only for a cylinder)
+
+a half-space tangent to the inflated obstacle, which is convex and exact for the
+plan itself. Near-symmetric encounters (the plan heading at the obstacle with a
+lateral offset below ``band`` times the keep-out radius) are resolved by shifting the
+linearisation point to the right of the track, so the aircraft passes the obstacle on
+its left, as the rules of the air have both aircraft of a head-on encounter turn
+right; the plan can then never stall on the centreline.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fmu_src.variables import MAX_OBSTACLES
+
+#: Columns of the obstacle array: active, kind, p_n (3), v_n (3), radius.
+N_OBS_FIELDS = 9
+KIND_SPHERE, KIND_CYLINDER = 0, 1
+
+
+@dataclass
+class Obstacles:
+    """The active obstacle slots, relative to the aircraft's horizontal position.
+
+    Attributes
+    ----------
+    slot : numpy.ndarray, shape (K,)
+        Slot index of each active obstacle.
+    cylinder : numpy.ndarray of bool, shape (K,)
+    p : numpy.ndarray, shape (K, 3)
+        Centre, NED, m (north and east relative to the aircraft, down absolute).
+    v : numpy.ndarray, shape (K, 3)
+        Velocity, NED, m/s.
+    radius : numpy.ndarray, shape (K,)
+    """
+
+    slot: np.ndarray
+    cylinder: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+    radius: np.ndarray
+
+    @property
+    def count(self) -> int:
+        """Number of active obstacles."""
+        return len(self.slot)
+
+    def predict(self, tau: np.ndarray) -> np.ndarray:
+        """Centres at the times ``tau`` (constant velocity), shape (len(tau), K, 3)."""
+        return self.p[None, :, :] + tau[:, None, None] * self.v[None, :, :]
+
+
+def parse_obstacles(raw: np.ndarray | None, p0_n: np.ndarray) -> tuple[Obstacles, list[str]]:
+    """Active, finite slots of the raw input array.
+
+    Parameters
+    ----------
+    raw : numpy.ndarray, shape (MAX_OBSTACLES, 9), optional
+        Rows ``[active, kind, p_n (3), v_n (3), radius]``.
+    p0_n : numpy.ndarray, shape (3,)
+        Aircraft position; north and east are subtracted.
+
+    Returns
+    -------
+    (Obstacles, list of str)
+        The usable slots and a warning for every active slot with bad data (ignored).
+    """
+    msgs: list[str] = []
+    if raw is None:
+        e = np.zeros(0)
+        return Obstacles(e.astype(int), e.astype(bool), np.zeros((0, 3)), np.zeros((0, 3)), e), msgs
+    raw = np.asarray(raw, float).reshape(MAX_OBSTACLES, N_OBS_FIELDS)
+    keep = []
+    for i in range(MAX_OBSTACLES):
+        if not raw[i, 0] > 0.5:
+            continue
+        row = raw[i]
+        if not np.all(np.isfinite(row)) or row[8] < 0.0 or int(row[1]) not in (KIND_SPHERE, KIND_CYLINDER):
+            msgs.append(f"obstacle slot {i} ignored: non-finite data, negative radius or unknown kind {row[1]!r}")
+            continue
+        keep.append(i)
+    idx = np.array(keep, int)
+    p = raw[idx, 2:5].copy()
+    p[:, 0:2] -= p0_n[0:2]
+    return (
+        Obstacles(idx, raw[idx, 1].astype(int) == KIND_CYLINDER, p, raw[idx, 5:8].copy(), raw[idx, 8].copy()),
+        msgs,
+    )
+
+
+def separation(p_plan: np.ndarray, obs: Obstacles, o_pred: np.ndarray) -> np.ndarray:
+    """Distance from planned positions to each obstacle's surface.
+
+    Parameters
+    ----------
+    p_plan : numpy.ndarray, shape (N, 3)
+    o_pred : numpy.ndarray, shape (N, K, 3)
+        Predicted centres at the same nodes.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N, K), m (negative inside).
+    """
+    d = p_plan[:, None, :] - o_pred
+    d[:, obs.cylinder, 2] = 0.0
+    return np.linalg.norm(d, axis=2) - obs.radius[None, :]
+
+
+def keepout_rows(
+    p_lin: np.ndarray,
+    track_n: np.ndarray,
+    obs: Obstacles,
+    o_pred: np.ndarray,
+    clearance: float,
+    band: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linearised keep-out half-spaces at every node.
+
+    Parameters
+    ----------
+    p_lin : numpy.ndarray, shape (N, 3)
+        Linearisation positions (previous plan), same frame as the obstacles.
+    track_n : numpy.ndarray, shape (N, 2)
+        Horizontal direction of travel at each node (need not be unit).
+    obs : Obstacles
+    o_pred : numpy.ndarray, shape (N, K, 3)
+    clearance : float
+        Safety distance plus margin, m.
+    band : float
+        Right-of-way band as a fraction of the keep-out radius.
+
+    Returns
+    -------
+    normals : numpy.ndarray, shape (N, K, 3)
+    lower : numpy.ndarray, shape (N, K)
+        ``n' p >= lower``.
+    """
+    d = p_lin[:, None, :] - o_pred
+    d[:, obs.cylinder, 2] = 0.0
+    r_keep = obs.radius[None, :] + clearance  # (1, K)
+    t = track_n / np.maximum(np.linalg.norm(track_n, axis=1, keepdims=True), 1e-9)
+    right = np.stack([-t[:, 1], t[:, 0]], axis=1)  # (N, 2)
+    along = np.einsum("nkj,nj->nk", d[:, :, 0:2], t)
+    lateral = np.einsum("nkj,nj->nk", d[:, :, 0:2], right)
+    tie = (along < 0.0) & (np.abs(lateral) < band * r_keep)
+    shift = np.where(tie, band * r_keep - lateral, 0.0)
+    d[:, :, 0:2] += shift[:, :, None] * right[:, None, :]
+    norm = np.linalg.norm(d, axis=2, keepdims=True)
+    degenerate = norm[..., 0] < 1e-6
+    n = d / np.maximum(norm, 1e-9)
+    if np.any(degenerate):
+        n[degenerate] = np.concatenate(
+            [np.broadcast_to(right[:, None, :], d.shape[:2] + (2,)), np.zeros(d.shape[:2] + (1,))], axis=2
+        )[degenerate]
+    lower = np.einsum("nkj,nkj->nk", n, o_pred) + r_keep
+    return n, lower
