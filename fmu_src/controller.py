@@ -267,6 +267,7 @@ class MpcController:
         self.d_hat = np.zeros(N_U)  # input-equivalent disturbance, N and N m
         self.x1_pred: np.ndarray | None = None  # absolute one-step prediction
         self.guidance = None
+        self.qp.reset_warm_start()
 
     def trim_output(self) -> StepResult:
         """Output before the first sample: trim level flight at the commanded speed."""
@@ -283,6 +284,7 @@ class MpcController:
             "d_hat": self.d_hat.tolist(),
             "x1_pred": None if self.x1_pred is None else self.x1_pred.tolist(),
             "guidance": None if self.guidance is None else self.guidance.get_state(),
+            "qp": self.qp.get_memory(),
         }
 
     def set_state(self, s: dict) -> None:
@@ -298,6 +300,7 @@ class MpcController:
         else:
             self.guidance = WaypointGuidance(self.waypoints, self.guid_cfg, np.zeros(3), 0.0)
             self.guidance.set_state(s["guidance"])
+        self.qp.set_memory(s["qp"])
 
     # --- the sample -------------------------------------------------------------------------
     def step(self, t: float, x: np.ndarray, obstacles: np.ndarray | None = None) -> StepResult:
@@ -461,6 +464,7 @@ class MpcController:
         """Safe command: the shifted previous plan, else trim level flight."""
         self.x1_pred = None
         p = self.airframe
+        # The shifted plan is used for at most N - 1 samples: an open-loop plan soon drifts.
         if self.plan_U is not None and self.plan_age + 1 < self.N:
             self.plan_age += 1
             k = int(np.searchsorted(self._tau_all, self.plan_age * self.Ts + 1e-9, side="right") - 1)

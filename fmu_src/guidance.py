@@ -24,7 +24,8 @@ from plant.state import I_PHI, I_PSI, I_THETA, I_U, I_ZD, N_X, RATE
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap an angle to (-pi, pi], rad."""
-    return np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
+    w = np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
+    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)  # np.mod can round up to exactly 2 pi
 
 
 @dataclass(frozen=True)
@@ -118,13 +119,21 @@ class WaypointGuidance:
     # --- state for FMU save/restore ---------------------------------------------------------
     def get_state(self) -> dict:
         """Hidden state, JSON-serialisable."""
-        return {"index": self.index, "leg_start": self.leg_start.tolist(), "complete": self.complete}
+        return {
+            "index": self.index,
+            "leg_start": self.leg_start.tolist(),
+            "complete": self.complete,
+            "final_course": self.final_course,
+            "final_z": self.final_z,
+        }
 
     def set_state(self, s: dict) -> None:
         """Restore :meth:`get_state`."""
         self.index = int(s["index"])
         self.leg_start = np.asarray(s["leg_start"], float)
         self.complete = bool(s["complete"])
+        self.final_course = float(s["final_course"])
+        self.final_z = float(s["final_z"])
 
     # --- guidance ---------------------------------------------------------------------------
     def update(self, p_n: np.ndarray) -> None:

@@ -154,10 +154,15 @@ class LtvMpcQp:
         ids_B = np.zeros((N, n_x, n_u), int)
         next_id = 1
 
-        def add(r, c, v):
+        placeholder: list[np.ndarray] = []
+
+        def add(r, c, v, ids=None):
+            """Entries with constant values ``v``, or placeholders numbered by ``ids``."""
             rows.append(np.ravel(r))
             cols.append(np.ravel(c))
-            vals.append(np.ravel(v))
+            is_ph = ids is not None
+            vals.append(np.ravel(ids if is_ph else v).astype(float))
+            placeholder.append(np.full(vals[-1].size, is_ph))
 
         for j in range(N):
             rr = r_dyn + j * n_x + dense_x
@@ -167,12 +172,12 @@ class LtvMpcQp:
                 ids = next_id + np.arange(n_x * n_x).reshape(n_x, n_x)
                 next_id += n_x * n_x
                 ids_A[j] = ids
-                add(R_, C_, -ids)
+                add(R_, C_, None, ids)
             R_, C_ = np.meshgrid(rr, self.iu + j * n_u + dense_u, indexing="ij")
             ids = next_id + np.arange(n_x * n_u).reshape(n_x, n_u)
             next_id += n_x * n_u
             ids_B[j] = ids
-            add(R_, C_, -ids)
+            add(R_, C_, None, ids)
         r = N * n_x
         self.r_dyn = (0, r)
         # Input bounds.
@@ -198,7 +203,7 @@ class LtvMpcQp:
                 ids = next_id + np.arange(3)
                 next_id += 3
                 ids_K[j, i] = ids
-                add([rr] * 3, self.ix + j * n_x + pos, -ids)
+                add([rr] * 3, self.ix + j * n_x + pos, None, ids)
                 add([rr], [self.ia + j], [1.0])
         r += N * K
         # Slack non-negativity (both sets).
@@ -208,9 +213,10 @@ class LtvMpcQp:
         self.n_c = r
 
         rows_, cols_, vals_ = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-        # Mark placeholder ids with a large offset so that they survive as nonzeros.
-        is_id = vals_ < 0
-        tag = np.where(is_id, -vals_, 0).astype(int)
+        # A second matrix with the same pattern carries the placeholder ids (+0.5, so that no
+        # entry is zero) to find where each id lands in the CSC data array.
+        is_id = np.concatenate(placeholder)
+        tag = np.where(is_id, vals_, 0).astype(int)
         data0 = np.where(is_id, 1.0, vals_)
         A = sp.csc_matrix((data0, (rows_, cols_)), shape=(self.n_c, self.n_z))
         A_tag = sp.csc_matrix((tag.astype(float) + 0.5, (rows_, cols_)), shape=(self.n_c, self.n_z))
@@ -249,7 +255,25 @@ class LtvMpcQp:
         opts.update(settings or {})
         self.solver = osqp.OSQP()
         self.solver.setup(P, self._q, A, self._l, self._u, **opts)
-        self._z_warm: np.ndarray | None = None
+        self._rho0 = float(opts.get("rho", 0.1))
+        self.reset_warm_start()
+
+    # --- solver memory (part of the controller's saved state) -----------------------------------
+    def reset_warm_start(self) -> None:
+        """Forget the duals and the adapted step size (as a freshly set-up solver)."""
+        self.y = np.zeros(self.n_c)
+        self.rho = self._rho0
+        self.solver.update_settings(rho=self.rho)
+
+    def get_memory(self) -> dict:
+        """Duals and step size that the next solve starts from, JSON-serialisable."""
+        return {"y": self.y.tolist(), "rho": self.rho}
+
+    def set_memory(self, m: dict) -> None:
+        """Restore :meth:`get_memory`."""
+        self.y = np.asarray(m["y"], float)
+        self.rho = float(m["rho"])
+        self.solver.update_settings(rho=self.rho)
 
     def set_keepout(self, normals: np.ndarray, lower: np.ndarray) -> None:
         """Set the keep-out rows for the next solve.
@@ -313,13 +337,25 @@ class LtvMpcQp:
         self._q[self.ix : self.iu] = qx.ravel()
         self._q[self.iu : self.isl] = -(self._R * u_ref).ravel()
         self.solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+        # Warm start from the shifted plan (primal) and the last duals, explicitly, so that a
+        # restored state reproduces the same iterations.
+        z = np.zeros(self.n_z)
         if warm_U is not None and warm_X is not None:
-            z = np.zeros(self.n_z)
             z[self.ix : self.iu] = warm_X.ravel()
             z[self.iu : self.isl] = warm_U.ravel()
-            self.solver.warm_start(x=z)
+        self.solver.warm_start(x=z, y=self.y)
         res = self.solver.solve(raise_error=False)
         info = res.info
+        if np.all(np.isfinite(res.y)):
+            self.y = np.array(res.y)
+            # Apply the adapted step size explicitly: the solver then holds exactly the memory
+            # (x, y, rho) that get_memory() reports, and a restored copy repeats the iterations.
+            rho = float(info.rho_estimate)
+            if rho != self.rho:
+                self.rho = rho
+                self.solver.update_settings(rho=rho)
+        else:
+            self.reset_warm_start()
         z = np.asarray(res.x)
         status_val = int(info.status_val)
         finite = z.size == self.n_z and bool(np.all(np.isfinite(z)))

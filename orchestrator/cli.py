@@ -39,6 +39,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         scn.simulation.ordering = args.ordering
     if args.stop_time is not None:
         scn.simulation.stop_time = args.stop_time
+    if args.no_avoid:
+        scn.set_avoidance(False)
     fmus = ensure_fmus(args.dist)
     out = args.out / scn.name
     print(f"co-simulating '{scn.name}' ({scn.simulation.ordering}, plant: {scn.simulation.plant}) ...", file=sys.stderr)
@@ -54,9 +56,62 @@ def cmd_run(args: argparse.Namespace) -> int:
         from orchestrator.plots import plot_run
 
         files += plot_run(result, out)
+    if args.animate:
+        from orchestrator.animation import animate_run
+
+        print("writing the animation ...", file=sys.stderr)
+        files.append(animate_run(result, out / f"{scn.name}.gif"))
     print(format_summary(metrics))
     print(f"results written to {out}/: " + ", ".join(p.name for p in files))
     return 0
+
+
+def _suite_one(job: tuple) -> dict:
+    """Run one suite scenario (in a worker process) and return its row."""
+    from orchestrator.master import MasterError, run
+    from orchestrator.metrics import run_metrics, suite_row
+
+    name, path, avoid, controller_fmu, plant_fmu = job
+    scn = load_scenario(path)
+    scn.set_avoidance(avoid)
+    try:
+        res = run(scn, controller_fmu, plant_fmu, progress=False)
+    except MasterError as exc:
+        return {"scenario": name, "error": str(exc), "pass": False}
+    return suite_row(run_metrics(res), avoid)
+
+
+def cmd_suite(args: argparse.Namespace) -> int:
+    """Run every shipped encounter scenario and print one table."""
+    import json
+    from concurrent.futures import ProcessPoolExecutor
+
+    from orchestrator.metrics import format_suite
+
+    fmus = ensure_fmus(args.dist)
+    shipped = sorted(shipped_scenarios().items())
+    chosen = [(n, p) for n, p in shipped if (not args.only or n in args.only)]
+    encounters = [(n, p) for n, p in chosen if load_scenario(p).is_encounter]
+    if not encounters:
+        print(f"uavmpc suite: error: no encounter scenario matches {args.only}", file=sys.stderr)
+        return 2
+    avoid = not args.no_avoid
+    jobs = [(n, str(p), avoid, fmus["controller"], fmus["plant"]) for n, p in encounters]
+    print(
+        f"running {len(jobs)} scenarios with avoidance {'on' if avoid else 'OFF'} ({args.jobs} workers) ...",
+        file=sys.stderr,
+    )
+    rows = []
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        for row in pool.map(_suite_one, jobs):
+            rows.append(row)
+            print(f"  {row['scenario']}: {'pass' if row['pass'] else 'FAIL'}", file=sys.stderr)
+    print(format_suite(rows, avoid))
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"suite_{'avoid' if avoid else 'no_avoid'}.json"
+    path.write_text(json.dumps(rows, indent=2))
+    print(f"written to {path}")
+    return 0 if all(r["pass"] for r in rows) else 1
 
 
 def cmd_build(argv: Sequence[str]) -> int:
@@ -99,6 +154,18 @@ def make_parser() -> argparse.ArgumentParser:
     r.add_argument("--stop-time", type=float, help="override the scenario's stop time, s")
     r.add_argument("--no-plots", action="store_true", help="write no plots")
     r.add_argument("--quiet", action="store_true", help="no progress output")
+    r.add_argument(
+        "--animate",
+        action="store_true",
+        help="also write an animated GIF of the encounter (top view, altitude, safety circles, MPC plans)",
+    )
+    r.add_argument("--no-avoid", action="store_true", help="switch collision avoidance off for every aircraft")
+    su = sub.add_parser("suite", help="run every shipped encounter scenario and print one table")
+    su.add_argument("--no-avoid", action="store_true", help="avoidance off: every scenario must then show a conflict")
+    su.add_argument("--only", nargs="+", metavar="NAME", help="run only these scenarios")
+    su.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default: %(default)s)")
+    su.add_argument("--out", type=Path, default=Path("results"), help="folder of the suite JSON (default: %(default)s)")
+    su.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
     sub.add_parser("scenarios", help="list the shipped scenarios")
     return p
 
@@ -113,6 +180,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cmd_run(args)
     if args.command == "scenarios":
         return cmd_scenarios(args)
+    if args.command == "suite":
+        return cmd_suite(args)
     return 2
 
 

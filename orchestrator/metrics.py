@@ -17,6 +17,9 @@ TURN_RATE = np.radians(1.0)
 WAYPOINT_TOLERANCE = 100.0
 #: Statuses that mean the QP produced the applied command.
 SOLVED = (0, 1)
+#: Near-mid-air-collision volume: closer than this horizontally and vertically, m.
+NMAC_HORIZONTAL = 152.0
+NMAC_VERTICAL = 30.0
 
 
 def aircraft_metrics(ac: AircraftRecord, t: np.ndarray) -> dict:
@@ -43,7 +46,24 @@ def aircraft_metrics(ac: AircraftRecord, t: np.ndarray) -> dict:
             return {"n": 0}
         return {"n": int(x.size), "mean": float(x.mean()), "min": float(x.min()), "max": float(x.max())}
 
-    path_len = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    path_len = float(np.sum(steps))
+    # Extra path against the mission polyline (start -> waypoints): the path flown up to the
+    # closest approach to the last waypoint, once the mission is complete.
+    done = np.nonzero(ac.signal("mission_complete") > 0.5)[0]
+    flown = path_len
+    if done.size and len(ac.waypoints_ned):
+        k_last = int(np.argmin(np.linalg.norm(p - ac.waypoints_ned[-1], axis=1)))
+        flown = float(np.sum(steps[:k_last]))
+    legs = np.vstack([p[:1], ac.waypoints_ned]) if len(ac.waypoints_ned) else p[:1]
+    planned = float(np.sum(np.linalg.norm(np.diff(legs, axis=0), axis=1)))
+    avoiding = ac.signal("avoidance_active")[1:] > 0.5
+    # The manoeuvre: from the first to the last sample with avoidance active.
+    if np.any(avoiding):
+        a0, a1 = np.nonzero(avoiding)[0][[0, -1]]
+        manoeuvre = speed[1:][a0 : a1 + 1]
+    else:
+        manoeuvre = np.zeros(0)
     return {
         "speed_cmd": cmd,
         "speed_cruise": stats(speed[~turning]),
@@ -62,15 +82,73 @@ def aircraft_metrics(ac: AircraftRecord, t: np.ndarray) -> dict:
         "qp_solve_time_median": float(np.median(qt[sampled])) if np.any(sampled) else 0.0,
         "qp_solve_time_p99": float(np.percentile(qt[sampled], 99)) if np.any(sampled) else 0.0,
         "path_length": path_len,
+        "mission_length": planned,
+        "extra_path": flown - planned if done.size else None,
+        "extra_path_percent": 100.0 * (flown - planned) / planned if done.size and planned > 0 else None,
+        "speed_manoeuvre": stats(manoeuvre),
+        "avoidance_active_fraction": float(np.mean(avoiding)) if avoiding.size else 0.0,
         "altitude_min": float(-p[:, 2].max()),
         "altitude_max": float(-p[:, 2].min()),
         "max_bank": float(np.max(np.abs(ac.signal("phi")))),
     }
 
 
-def run_metrics(result: RunResult) -> dict:
-    """Metrics of every aircraft plus the run's real-time factor."""
+def _pair(t: np.ndarray, h: np.ndarray, v: np.ndarray, d3: np.ndarray, safety: float) -> dict:
+    """Separation statistics of one pair from horizontal, vertical and 3-D distance series."""
+    k = int(np.argmin(d3))
     return {
+        "min_separation": float(d3[k]),
+        "time_of_closest_approach": float(t[k]),
+        "loss_of_separation": bool(d3[k] < safety),
+        "nmac": bool(np.any((h < NMAC_HORIZONTAL) & (v < NMAC_VERTICAL))),
+    }
+
+
+def encounter_metrics(result: RunResult) -> list[dict]:
+    """Separation of every aircraft pair and every aircraft-object pair.
+
+    For objects the separation is the distance to the surface (horizontal for a
+    cylinder); the NMAC test uses the horizontal clearance to the surface and the
+    vertical clearance (zero for a cylinder, to the surface for a sphere). Pairs in
+    which no aircraft avoids are reported with ``"avoiding": false``.
+    """
+    safety = result.scenario.simulation.safety_distance
+    t = result.time
+    pos = {ac.name: np.column_stack([ac.signal(n) for n in ("p_n_x", "p_n_y", "p_n_z")]) for ac in result.aircraft}
+    out = []
+    acs = result.aircraft
+    for i, a in enumerate(acs):
+        for b in acs[i + 1 :]:
+            d = pos[a.name] - pos[b.name]
+            h = np.linalg.norm(d[:, :2], axis=1)
+            v = np.abs(d[:, 2])
+            out.append(
+                {
+                    "a": a.name,
+                    "b": b.name,
+                    "kind": "aircraft",
+                    "avoiding": a.avoid or b.avoid,
+                    **_pair(t, h, v, np.linalg.norm(d, axis=1), safety),
+                }
+            )
+        for o in result.objects:
+            d = pos[a.name] - o.position
+            h = np.maximum(np.linalg.norm(d[:, :2], axis=1) - o.radius, 0.0)
+            if o.kind == "cylinder":
+                v = np.zeros(len(t))
+                d3 = np.linalg.norm(d[:, :2], axis=1) - o.radius
+            else:
+                v = np.maximum(np.abs(d[:, 2]) - o.radius, 0.0)
+                d3 = np.linalg.norm(d, axis=1) - o.radius
+            out.append({"a": a.name, "b": o.name, "kind": o.role, "avoiding": a.avoid, **_pair(t, h, v, d3, safety)})
+    return out
+
+
+def run_metrics(result: RunResult) -> dict:
+    """Metrics of every aircraft and every pair, plus the run's real-time factor."""
+    return {
+        "safety_distance": result.scenario.simulation.safety_distance,
+        "pairs": encounter_metrics(result),
         "scenario": result.scenario.name,
         "stop_time": float(result.time[-1]),
         "wall_time": result.wall_time,
@@ -106,6 +184,24 @@ def format_summary(m: dict) -> str:
             f" OSQP solve median {a['qp_solve_time_median'] * 1e3:.2f} ms  p99 {a['qp_solve_time_p99'] * 1e3:.2f} ms"
         )
         lines.append(f"    solver statuses  {a['status_counts']}  (failures: {a['solver_failures']})")
+        if a.get("extra_path") is not None:
+            lines.append(
+                f"    path {a['path_length']:.0f} m; extra against the mission {a['extra_path']:.0f} m "
+                f"({a['extra_path_percent']:.1f} %)"
+            )
+        sm = a.get("speed_manoeuvre", {})
+        if sm.get("n"):
+            lines.append(
+                f"    speed during avoidance  mean {sm['mean']:.2f}  min {sm['min']:.2f}  max {sm['max']:.2f} m/s"
+            )
+    if m.get("pairs"):
+        lines.append(f"  separation (safety distance {m['safety_distance']:.0f} m):")
+        for pr in m["pairs"]:
+            flags = ("LOSS OF SEPARATION " if pr["loss_of_separation"] else "") + ("NMAC" if pr["nmac"] else "")
+            lines.append(
+                f"    {pr['a']:>10s} - {pr['b']:<12s} ({pr['kind']}) min {pr['min_separation']:8.1f} m "
+                f"at t = {pr['time_of_closest_approach']:6.1f} s  {flags or 'ok'}"
+            )
     return "\n".join(lines)
 
 
@@ -113,3 +209,75 @@ def write_metrics(m: dict, path: Path) -> Path:
     """Write the metrics as JSON."""
     path.write_text(json.dumps(m, indent=2))
     return path
+
+
+#: Mean speed over the avoidance manoeuvre must stay within this fraction of the command.
+SPEED_BAND = 0.05
+
+
+def suite_row(m: dict, avoid: bool) -> dict:
+    """One row of the suite table from :func:`run_metrics`, with its pass/fail verdict.
+
+    With avoidance on, a scenario passes when every pair with an avoiding aircraft keeps
+    the safety distance, every aircraft reaches all its waypoints, its mean speed over
+    the manoeuvre is within 5 % of the command and no solver failure went unrecovered
+    (the trim fallback was never needed). With avoidance off it passes when at least
+    one such pair loses separation: the scenario is a real conflict.
+    """
+    safety = m["safety_distance"]
+    pairs = [p for p in m["pairs"] if p["avoiding"]]
+    min_sep = min((p["min_separation"] for p in pairs), default=float("inf"))
+    los = sum(p["loss_of_separation"] for p in pairs)
+    nmac = sum(p["nmac"] for p in pairs)
+    reached = sum(a["waypoints_reached"] for a in m["aircraft"].values())
+    total = sum(a["waypoints_total"] for a in m["aircraft"].values())
+    speed_dev = 0.0
+    for a in m["aircraft"].values():
+        sm = a["speed_manoeuvre"] if a["speed_manoeuvre"].get("n") else a["speed_all"]
+        speed_dev = max(speed_dev, abs(sm["mean"] - a["speed_cmd"]) / a["speed_cmd"])
+    unrecovered = sum(n for a in m["aircraft"].values() for k, n in a["status_counts"].items() if "trim" in k)
+    failures = sum(a["solver_failures"] for a in m["aircraft"].values())
+    extra = [a["extra_path_percent"] for a in m["aircraft"].values() if a.get("extra_path_percent") is not None]
+    if avoid:
+        ok = min_sep >= safety and reached == total and speed_dev <= SPEED_BAND and unrecovered == 0
+    else:
+        ok = los > 0
+    return {
+        "scenario": m["scenario"],
+        "aircraft": len(m["aircraft"]),
+        "min_separation": min_sep,
+        "loss_of_separation": los,
+        "nmac": nmac,
+        "waypoints": f"{reached}/{total}",
+        "max_speed_deviation_percent": 100.0 * speed_dev,
+        "max_extra_path_percent": max(extra) if extra else None,
+        "solver_failures": failures,
+        "unrecovered_failures": unrecovered,
+        "step_p99_ms": 1e3 * max(a["step_time_p99"] for a in m["aircraft"].values()),
+        "real_time_factor": m["real_time_factor"],
+        "pass": bool(ok),
+    }
+
+
+def format_suite(rows: list[dict], avoid: bool) -> str:
+    """The suite table (markdown)."""
+    head = (
+        "| scenario | UAVs | min sep [m] | LoS | NMAC | waypoints | max speed dev [%] | max extra path [%] "
+        "| solver fail (unrecovered) | step p99 [ms] | RTF | " + ("pass" if avoid else "conflict shown") + " |"
+    )
+    lines = [head, "|" + "---|" * 12]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['scenario']} | error: {r['error']} |")
+            continue
+        extra = "-" if r["max_extra_path_percent"] is None else f"{r['max_extra_path_percent']:.1f}"
+        lines.append(
+            f"| {r['scenario']} | {r['aircraft']} | {r['min_separation']:.1f} | {r['loss_of_separation']} "
+            f"| {r['nmac']} "
+            f"| {r['waypoints']} | {r['max_speed_deviation_percent']:.2f} | {extra} "
+            f"| {r['solver_failures']} ({r['unrecovered_failures']}) | {r['step_p99_ms']:.1f} "
+            f"| {r['real_time_factor']:.1f} | {'yes' if r['pass'] else 'NO'} |"
+        )
+    n_ok = sum(r["pass"] for r in rows)
+    lines.append(f"\n{n_ok}/{len(rows)} scenarios " + ("pass" if avoid else "show a conflict with avoidance off"))
+    return "\n".join(lines)

@@ -156,6 +156,11 @@ class Scenario:
     objects: list[MovingObject] = field(default_factory=list)
     source: str = "<memory>"
 
+    @property
+    def is_encounter(self) -> bool:
+        """True when there is something to avoid: an intruder, an obstacle or a second aircraft."""
+        return bool(self.objects) or len(self.aircraft) > 1
+
     def set_avoidance(self, on: bool) -> None:
         """Switch avoidance on or off for every aircraft that avoids by default."""
         for ac in self.aircraft:
