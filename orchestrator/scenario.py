@@ -125,12 +125,13 @@ class Aircraft:
     avoid: bool = True
     sees: list[str] | None = None
     safety_distance: float = 150.0
+    avoidance_on: bool = True  # run-time switch (the suite's "avoidance off"); ``avoid`` is the declaration
 
     def controller_parameters(self) -> dict[str, float]:
         """Controller FMU parameter values: overrides plus the mission table and avoidance switch."""
         values: dict[str, float] = {"safety_distance": self.safety_distance}
         values.update(self.controller)
-        values["avoidance_enabled"] = int(self.avoid)
+        values["avoidance_enabled"] = int(self.avoid and self.avoidance_on)
         values["wp_count"] = len(self.waypoints_ned)
         for i, wp in enumerate(self.waypoints_ned):
             for axis, c in zip("xyz", wp):
@@ -162,9 +163,9 @@ class Scenario:
         return bool(self.objects) or len(self.aircraft) > 1
 
     def set_avoidance(self, on: bool) -> None:
-        """Switch avoidance on or off for every aircraft that avoids by default."""
+        """Switch avoidance on or off for every aircraft (those declared ``avoid = false`` never avoid)."""
         for ac in self.aircraft:
-            ac.avoid = on and ac.avoid
+            ac.avoidance_on = on
 
 
 class _Checker:
