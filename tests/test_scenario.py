@@ -1,0 +1,137 @@
+"""Scenario files: validation errors name file, field, value and what is allowed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from orchestrator.master import _World
+from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario, shipped_scenarios
+
+
+def _base(**over):
+    d = {
+        "name": "t",
+        "aircraft": [{"name": "uav1", "position_ned": [0.0, 0.0, -1000.0], "waypoints_ned": [[5000.0, 0.0, -1000.0]]}],
+    }
+    d.update(over)
+    return d
+
+
+def _error(data) -> str:
+    with pytest.raises(ScenarioError) as exc:
+        parse_scenario(data, "my.toml")
+    return str(exc.value)
+
+
+def test_every_shipped_scenario_loads():
+    names = shipped_scenarios()
+    assert len(names) >= 16
+    for n in names:
+        assert load_scenario(n).name == n
+
+
+def test_default_scenario_is_a_real_mission():
+    s = load_scenario("default")
+    ac = s.aircraft[0]
+    wps = np.array(ac.waypoints_ned)
+    pts = np.vstack([ac.position_ned, wps])
+    assert len(wps) >= 4
+    assert np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)) > 10_000.0
+    assert len(set(wps[:, 2])) > 1  # an altitude change
+    legs = np.diff(pts[:, :2], axis=0)
+    courses = np.degrees(np.arctan2(legs[:, 1], legs[:, 0]))
+    assert np.max(np.abs(np.diff(courses))) > 45.0  # turns
+    assert ac.controller.get("speed_cmd", 75.0) == 75.0
+
+
+def test_unknown_key_is_an_error():
+    msg = _error(_base(simulaton={"step": 0.1}))
+    assert "my.toml" in msg and "simulaton" in msg and "unknown key" in msg
+
+
+def test_unknown_nested_key_names_the_path():
+    d = _base()
+    d["aircraft"][0]["controller"] = {"speed_cmdd": 70.0}
+    msg = _error(d)
+    assert "aircraft[0].controller.speed_cmdd" in msg
+
+
+def test_out_of_range_parameter():
+    d = _base()
+    d["aircraft"][0]["controller"] = {"horizon_steps": 1}
+    msg = _error(d)
+    assert "aircraft[0].controller.horizon_steps" in msg and ">= 2" in msg
+
+
+def test_bad_values():
+    assert "simulation.ordering" in _error(_base(simulation={"ordering": "random"}))
+    assert "simulation.step" in _error(_base(simulation={"step": -0.1}))
+    d = _base()
+    d["aircraft"][0]["position_ned"] = [0.0, 0.0]
+    assert "aircraft[0].position_ned" in _error(d)
+    d = _base()
+    d["aircraft"][0]["speed"] = float("nan")
+    assert "finite" in _error(d)
+
+
+def test_too_many_waypoints():
+    d = _base()
+    d["aircraft"][0]["waypoints_ned"] = [[1000.0 * (i + 1), 0.0, -1000.0] for i in range(17)]
+    msg = _error(d)
+    assert "waypoints_ned" in msg and "at most 16" in msg
+
+
+def test_repeated_waypoint():
+    d = _base()
+    d["aircraft"][0]["waypoints_ned"] = [[1000.0, 0.0, -1000.0], [1000.0, 0.0, -1200.0]]
+    assert "waypoints_ned[1]" in _error(d)
+
+
+def test_obstacle_inside_the_safety_distance_is_an_error():
+    d = _base(obstacle=[{"name": "tower", "kind": "cylinder", "position_ned": [100.0, 0.0, 0.0], "radius": 20.0}])
+    msg = _error(d)
+    assert "obstacle[0].position_ned" in msg and "inside the safety distance" in msg and "uav1" in msg
+
+
+def test_aircraft_too_close_at_start():
+    d = _base()
+    d["aircraft"].append({"name": "uav2", "position_ned": [50.0, 0.0, -1000.0], "waypoints_ned": []})
+    assert "aircraft[1].position_ned" in _error(d)
+
+
+def test_unknown_name_in_wiring():
+    d = _base()
+    d["aircraft"][0]["sees"] = ["ghost"]
+    msg = _error(d)
+    assert "aircraft[0].sees" in msg and "ghost" in msg
+
+
+def test_duplicate_names():
+    d = _base(intruder=[{"name": "uav1", "position_ned": [5000.0, 0.0, -1000.0], "velocity_ned": [-75.0, 0, 0]}])
+    assert "unique" in _error(d)
+
+
+def test_missing_file_lists_shipped():
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario("no_such_scenario")
+    assert "head_on" in str(exc.value)
+
+
+def test_world_gives_each_aircraft_its_nearest_objects():
+    # 12 static spheres at increasing distance; the controller sees the 8 nearest, nearest first.
+    obs = [
+        {"name": f"o{i}", "kind": "sphere", "position_ned": [1000.0 + 300.0 * i, 0.0, -1000.0], "radius": 10.0}
+        for i in range(12)
+    ]
+    scn = parse_scenario(_base(obstacle=obs), "w.toml")
+    w = _World(scn)
+    y = np.zeros(16)
+    y[2] = -1000.0
+    w.update(0.0, [y], np.array([0, 1, 2]), np.array([12, 13, 14]))
+    slots = w.slots(0).reshape(8, 9)
+    assert np.all(slots[:, 0] == 1.0)
+    np.testing.assert_allclose(slots[:, 2], 1000.0 + 300.0 * np.arange(8))
+    assert math.isclose(slots[0, 8], 10.0)

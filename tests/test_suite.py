@@ -1,0 +1,39 @@
+"""A representative subset of the shipped encounter suite, through both FMUs and the fmpy master."""
+
+from __future__ import annotations
+
+import pytest
+
+from orchestrator.master import run
+from orchestrator.metrics import run_metrics, suite_row
+from orchestrator.scenario import load_scenario
+
+SUBSET = ["head_on", "crossing_right", "static_field", "two_intruders", "coop_2"]
+
+
+@pytest.mark.parametrize("name", SUBSET)
+def test_scenario_is_flown_collision_free(fmus, name):
+    scn = load_scenario(name)
+    m = run_metrics(run(scn, fmus["controller"], fmus["plant"], progress=False))
+    safety = m["safety_distance"]
+    for pair in m["pairs"]:
+        if pair["avoiding"]:
+            assert pair["min_separation"] >= safety, pair
+            assert not pair["nmac"] and not pair["loss_of_separation"]
+    for name_ac, a in m["aircraft"].items():
+        assert a["waypoints_reached"] == a["waypoints_total"], (name_ac, a["waypoint_miss"])
+        man = a["speed_manoeuvre"]
+        assert man["n"] > 0, f"{name_ac} never avoided: the scenario is no conflict"
+        assert abs(man["mean"] - a["speed_cmd"]) <= 0.05 * a["speed_cmd"]
+        assert a["speed_all"]["min"] >= 0.9 * a["speed_cmd"] and a["speed_all"]["max"] <= 1.1 * a["speed_cmd"]
+        assert a["solver_failures"] == 0, a["status_counts"]
+    assert suite_row(m, avoid=True)["pass"]
+
+
+@pytest.mark.parametrize("name", ["head_on", "coop_2"])
+def test_without_avoidance_the_scenario_is_a_conflict(fmus, name):
+    scn = load_scenario(name)
+    scn.set_avoidance(False)
+    m = run_metrics(run(scn, fmus["controller"], fmus["plant"], progress=False))
+    assert any(p["loss_of_separation"] and p["nmac"] for p in m["pairs"] if p["avoiding"])
+    assert suite_row(m, avoid=False)["pass"]
