@@ -75,7 +75,9 @@ def test_exact_head_on_is_resolved_to_the_right():
 
 def test_cylinder_normal_is_horizontal():
     obs, _ = parse_obstacles(_raw([1, 1, 1000, 300, 0, 0, 0, 0, 40]), np.zeros(3))
-    n, _ = keepout_rows(np.array([[0.0, 0.0, -1000.0]]), np.array([[1.0, 0.0]]), obs, obs.predict(np.zeros(1)), 150, 0.3)
+    n, _ = keepout_rows(
+        np.array([[0.0, 0.0, -1000.0]]), np.array([[1.0, 0.0]]), obs, obs.predict(np.zeros(1)), 150, 0.3
+    )
     assert n[0, 0, 2] == 0.0 and np.linalg.norm(n[0, 0]) == pytest.approx(1.0)
 
 
@@ -111,12 +113,21 @@ def _fly_encounter(course_deg: float, offset: float, avoid: int = 1, t_meet: flo
         t = 0.1 * k
         res = ctrl.step(t, x, _raw([1, 0, *(pi0 + vi * t), *vi, 0.0]))
         x = plant.step(res.u, 0.1)
-        log.append((np.linalg.norm(x[0:3] - (pi0 + vi * (t + 0.1))), np.linalg.norm(x[3:6]), x[1], res.status,
-                    res.avoidance_active))
+        log.append(
+            (
+                np.linalg.norm(x[0:3] - (pi0 + vi * (t + 0.1))),
+                np.linalg.norm(x[3:6]),
+                x[1],
+                res.status,
+                res.avoidance_active,
+            )
+        )
     return np.array(log, float)
 
 
-@pytest.mark.parametrize("course, offset", [(180.0, 0.0), (270.0, 0.0), (225.0, 0.0)], ids=["head-on", "right", "oblique"])
+@pytest.mark.parametrize(
+    "course, offset", [(180.0, 0.0), (270.0, 0.0), (225.0, 0.0)], ids=["head-on", "right", "oblique"]
+)
 def test_encounter_keeps_the_safety_distance_at_speed(course, offset):
     log = _fly_encounter(course, offset)
     sep, speed, east, status, active = log.T
