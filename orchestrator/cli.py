@@ -167,7 +167,22 @@ def make_parser() -> argparse.ArgumentParser:
     su.add_argument("--out", type=Path, default=Path("results"), help="folder of the suite JSON (default: %(default)s)")
     su.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
     sub.add_parser("scenarios", help="list the shipped scenarios")
+    for name, module in _plugins().items():
+        module.register(sub)
     return p
+
+
+def _plugins() -> dict:
+    """Sub-command modules in :mod:`orchestrator.commands`, each with ``register(sub)`` and ``main(args)``."""
+    import importlib
+    import pkgutil
+
+    import orchestrator.commands as pkg
+
+    return {
+        m.name: importlib.import_module(f"orchestrator.commands.{m.name}")
+        for m in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name)
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -182,6 +197,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cmd_scenarios(args)
     if args.command == "suite":
         return cmd_suite(args)
+    for module in _plugins().values():
+        if args.command in getattr(module, "COMMANDS", ()):
+            return int(module.main(args))
     return 2
 
 
