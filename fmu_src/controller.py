@@ -66,6 +66,9 @@ class StepResult:
         OSQP iterations.
     solve_time, step_time : float
         OSQP's own solve time and the wall time of the sample, s.
+    model_time, update_time : float
+        Wall time of the SDC matrices and their ZOH discretisation, and of writing the QP
+        values into OSQP, s (summed over the passes of a sample).
     wp_index : int
     mission_complete : bool
     cross_track_error, heading_ref, altitude_ref : float
@@ -89,6 +92,8 @@ class StepResult:
     iterations: int = 0
     solve_time: float = 0.0
     step_time: float = 0.0
+    model_time: float = 0.0
+    update_time: float = 0.0
     wp_index: int = 0
     mission_complete: bool = False
     cross_track_error: float = 0.0
@@ -351,6 +356,7 @@ class MpcController:
         o_pred = obs.predict(self.tau)  # (N, K, 3) at nodes 1..N
         warm_X, warm_U = self._shifted_plan(x0)
         n_pass = 2 if warm_X is None else 1  # a cold start linearises once more along its own plan
+        model_time = update_time = 0.0
         for _ in range(n_pass):
             if warm_X is None:  # straight flight at the current velocity
                 plan = np.tile(x0, (self.N + 1, 1))
@@ -358,7 +364,9 @@ class MpcController:
             else:
                 plan = warm_X
             lin = plan[:-1] if self.mode == 1 else np.tile(x0, (self.N, 1))
+            t_m = time.perf_counter()
             Ad, Bd, e_aff = self._discretise(lin)
+            model_time += time.perf_counter() - t_m
             e = np.einsum("kij,j->ki", Bd, self.d_hat / self.u_scale) + e_aff
             if self.avoid and obs.count:
                 track = self._track(plan[1:])
@@ -369,6 +377,7 @@ class MpcController:
             else:
                 self.qp.set_keepout(*self._no_keepout)
             qp_res = self.qp.solve(Ad, Bd, e, x0, ref, u_ref, warm_U, None if warm_X is None else warm_X[1:])
+            update_time += qp_res.update_time
             if qp_res.ok:
                 warm_X, warm_U = qp_res.X, qp_res.U
         out = StepResult(
@@ -408,6 +417,7 @@ class MpcController:
                 f"t = {t:.3f} s: QP {qp_res.status} after {qp_res.iterations} iterations: {STATUS_CODES[out.status]}"
             )
         out.step_time = time.perf_counter() - t_start
+        out.model_time, out.update_time = model_time, update_time
         return out
 
     # --- helpers ----------------------------------------------------------------------------

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import time
+
 import numpy as np
 import osqp
 import scipy.sparse as sp
@@ -55,6 +57,8 @@ class QpResult:
     iterations : int
     solve_time : float
         OSQP's own solve time, s.
+    update_time : float
+        Wall time of writing the values into OSQP (including its refactorisation), s.
     """
 
     status: str
@@ -66,6 +70,7 @@ class QpResult:
     keepout_slack: np.ndarray
     iterations: int
     solve_time: float
+    update_time: float = 0.0
 
 
 class LtvMpcQp:
@@ -324,6 +329,7 @@ class LtvMpcQp:
         warm_U, warm_X : numpy.ndarray, optional
             Primal warm start (shifted previous plan), shapes (N, n_u) and (N, n_x).
         """
+        t0 = time.perf_counter()
         N, n_x, n_u = self.N, self.n_x, self.n_u
         self._Ax[self._pos_A] = -Ad[1:]
         self._Ax[self._pos_B] = -Bd
@@ -344,6 +350,7 @@ class LtvMpcQp:
             z[self.ix : self.iu] = warm_X.ravel()
             z[self.iu : self.isl] = warm_U.ravel()
         self.solver.warm_start(x=z, y=self.y)
+        t_update = time.perf_counter() - t0
         res = self.solver.solve(raise_error=False)
         info = res.info
         if np.all(np.isfinite(res.y)):
@@ -378,6 +385,7 @@ class LtvMpcQp:
             slack=z[self.isl : self.ia],
             keepout_slack=z[self.ia :],
             iterations=int(info.iter),
+            update_time=t_update,
             solve_time=float(info.solve_time),
         )
 
