@@ -22,9 +22,8 @@ previous solution as warm start.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import osqp
