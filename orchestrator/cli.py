@@ -167,7 +167,7 @@ def make_parser() -> argparse.ArgumentParser:
     su.add_argument("--out", type=Path, default=Path("results"), help="folder of the suite JSON (default: %(default)s)")
     su.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
     sub.add_parser("scenarios", help="list the shipped scenarios")
-    for name, module in _plugins().items():
+    for module in _plugins().values():
         module.register(sub)
     return p
 
