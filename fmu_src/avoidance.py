@@ -39,7 +39,7 @@ class Obstacles:
         Slot index of each active obstacle.
     cylinder : numpy.ndarray of bool, shape (K,)
     p : numpy.ndarray, shape (K, 3)
-        Centre, NED, m (north and east relative to the aircraft, down absolute).
+        Centre, NED, m, relative to the aircraft.
     v : numpy.ndarray, shape (K, 3)
         Velocity, NED, m/s.
     radius : numpy.ndarray, shape (K,)
@@ -69,7 +69,7 @@ def parse_obstacles(raw: np.ndarray | None, p0_n: np.ndarray) -> tuple[Obstacles
     raw : numpy.ndarray, shape (MAX_OBSTACLES, 9), optional
         Rows ``[active, kind, p_n (3), v_n (3), radius]``.
     p0_n : numpy.ndarray, shape (3,)
-        Aircraft position; north and east are subtracted.
+        Aircraft position, subtracted.
 
     Returns
     -------
@@ -92,7 +92,7 @@ def parse_obstacles(raw: np.ndarray | None, p0_n: np.ndarray) -> tuple[Obstacles
         keep.append(i)
     idx = np.array(keep, int)
     p = raw[idx, 2:5].copy()
-    p[:, 0:2] -= p0_n[0:2]
+    p -= p0_n
     return (
         Obstacles(idx, raw[idx, 1].astype(int) == KIND_CYLINDER, p, raw[idx, 5:8].copy(), raw[idx, 8].copy()),
         msgs,

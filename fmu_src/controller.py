@@ -39,7 +39,7 @@ from fmu_src.sdc import SdcModel, position_attitude_jacobian
 from fmu_src.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, MAX_WAYPOINTS, PLAN_POINTS, STATUS_CODES
 from plant.dynamics import rotation_nb
 from plant.params import AirframeParams
-from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_U, N_U, N_X, POS, RATE, VEL
+from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_U, I_ZD, N_U, N_X, POS, RATE, VEL
 
 _PARAMS = {v.name: v for v in CONTROLLER_VARIABLES if v.causality == "parameter"}
 _AIRFRAME_FIELDS = tuple(AirframeParams.__dataclass_fields__)
@@ -181,6 +181,11 @@ class MpcController:
         self.u0 = self.model.u0
         self.u_scale = 0.5 * (p.u_max - p.u_min)
         self.B_scaled = self.model.B * self.u_scale
+        # Similarity scaling for the matrix exponential: attitude and rates in units of
+        # 1/30 rad, normal force and moments in smaller units, so that the 75 m/s entries
+        # of S(v_b) and d(R v)/dTheta no longer dominate the norm (fewer squarings).
+        self._zoh_x_scale = np.array([1.0] * 6 + [1.0 / 30.0] * 6)
+        self._zoh_u_scale = np.array([1.0, 1.0, 0.1, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0])
         self.u_trim = self._trim(self.speed_cmd)
         self.guid_cfg = GuidanceConfig(
             speed_cmd=self.speed_cmd,
@@ -340,10 +345,10 @@ class MpcController:
         R_nb = rotation_nb(*x[EUL])
         psi_cmd, z_target, xtrack = g.commands(x[POS], R_nb @ x[VEL], float(x[I_PSI]))
 
-        # Everything in the QP is relative to the current horizontal position.
+        # Everything in the QP is relative to the current position (well-scaled numbers).
         x0 = x.copy()
-        x0[0:2] = 0.0
-        ref = self.guidance.references(x0, psi_cmd, z_target, self.tau)
+        x0[POS] = 0.0
+        ref = self.guidance.references(x0, psi_cmd, z_target - x[I_ZD], self.tau)
         u_ref = np.tile((self.u_trim - self.u0 - self.d_hat) / self.u_scale, (self.N, 1))
         # Coordinated-turn load factor on the normal force reference.
         u_ref[:, 2] = (
@@ -395,12 +400,11 @@ class MpcController:
             out.status = STATUS_SOLVED if qp_res.status_val == 1 else STATUS_INACCURATE
             self.plan_X, self.plan_U = qp_res.X, qp_res.U
             self.plan_p0 = x[POS].copy()
-            self.plan_p0[2] = 0.0
             self.plan_age = 0
             du = qp_res.U[0] * self.u_scale
             out.u = np.clip(self.u0 + du, self.airframe.u_min, self.airframe.u_max)
             x1 = Ad[0] @ x0 + Bd[0] @ (qp_res.U[0] + self.d_hat / self.u_scale) + e_aff[0]
-            x1[0:2] += x[0:2]
+            x1[POS] += x[POS]
             self.x1_pred = x1
             out.plan = self._absolute_plan()
             out.plan_points = out.plan[self._plan_idx, 0:3]
@@ -425,7 +429,7 @@ class MpcController:
         """ZOH of the SDC model linearised along ``lin`` (N, 12): ``Ad``, ``Bd`` (scaled), affine term."""
         A = self.model.A(lin)
         if not self.coupling:
-            Ad, Bd = zoh(A, self.B_scaled, self.dt)
+            Ad, Bd = zoh(A, self.B_scaled, self.dt, self._zoh_x_scale, self._zoh_u_scale[:N_U])
             return Ad, Bd, np.zeros((self.N, N_X))
         Jp = position_attitude_jacobian(lin)
         A[:, 0:3, 6:9] = Jp
@@ -433,7 +437,7 @@ class MpcController:
         B = np.zeros((self.N, N_X, N_U + 1))
         B[:, :, :N_U] = self.B_scaled
         B[:, 0:3, N_U] = -np.einsum("kij,kj->ki", Jp, lin[:, EUL])
-        Ad, Bd = zoh(A, B, self.dt)
+        Ad, Bd = zoh(A, B, self.dt, self._zoh_x_scale, self._zoh_u_scale)
         return Ad, Bd[:, :, :N_U], Bd[:, :, N_U]
 
     @staticmethod
@@ -455,7 +459,7 @@ class MpcController:
         X = (1.0 - w) * self.plan_X[i] + w * self.plan_X[i + 1]
         U = self.plan_U[self._sh_u]
         # Re-base positions on the new measurement and keep the heading continuous.
-        X[:, 0:2] -= X[0, 0:2]
+        X[:, POS] -= X[0, POS]
         X[:, I_PSI] += 2 * np.pi * np.round((x0_rel[I_PSI] - X[0, I_PSI]) / (2 * np.pi))
         X[0] = x0_rel
         return X, U

@@ -14,6 +14,8 @@ import numpy as np
 
 # Taylor coefficients 1/k!, k = 0..12.
 _TAYLOR = tuple(1.0 / math.factorial(k) for k in range(13))
+# Paterson-Stockmeyer blocks: row g holds the coefficients of I, X, X^2, X^3 in block g.
+_PS_COEF = np.array([_TAYLOR[4 * g : 4 * g + 4] for g in range(3)])
 #: 1-norm that the scaled matrix must not exceed.
 _THETA = 0.5
 
@@ -41,14 +43,14 @@ def expm_batch(M: np.ndarray) -> np.ndarray:
     # Taylor polynomial of degree 12 by Paterson-Stockmeyer (5 batched products and no
     # linear solve, which numpy does slowly for small batched matrices). With
     # ||X||_1 <= 0.5 the truncation error is below 0.5^13 / 13! = 2e-14.
-    eye = np.eye(n)
+    eye = np.broadcast_to(np.eye(n), X.shape)
     X2 = X @ X
     X3 = X2 @ X
     X4 = X2 @ X2
-    c = _TAYLOR
-    E = c[12] * X4 + c[11] * X3 + c[10] * X2 + c[9] * X + c[8] * eye
-    E = E @ X4 + (c[7] * X3 + c[6] * X2 + c[5] * X + c[4] * eye)
-    E = E @ X4 + (c[3] * X3 + c[2] * X2 + c[1] * X + c[0] * eye)
+    # The three degree-3 blocks of the Horner scheme in X4, in one contraction.
+    P = np.einsum("gk,kbij->gbij", _PS_COEF, np.stack([eye, X, X2, X3]))
+    E = (P[2] + _TAYLOR[12] * X4) @ X4 + P[1]
+    E = E @ X4 + P[0]
     s_max = int(s.max()) if s.size else 0
     for k in range(s_max):
         idx = np.nonzero(s > k)[0]
@@ -59,7 +61,13 @@ def expm_batch(M: np.ndarray) -> np.ndarray:
     return E
 
 
-def zoh(A: np.ndarray, B: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def zoh(
+    A: np.ndarray,
+    B: np.ndarray,
+    dt: np.ndarray,
+    x_scale: np.ndarray | None = None,
+    u_scale: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation of ``x' = A x + B u`` over ``dt``, per node.
 
     Parameters
@@ -68,6 +76,10 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.nd
     B : numpy.ndarray, shape (K, n, m) or (n, m)
     dt : numpy.ndarray, shape (K,)
         Step lengths, s.
+    x_scale, u_scale : numpy.ndarray, shapes (n,) and (m,), optional
+        Diagonal similarity ``x = D_x x~``, ``u = D_u u~`` applied before the exponential
+        and undone after it. It changes nothing mathematically; balancing the blocks
+        lowers the norm and so the number of squarings.
 
     Returns
     -------
@@ -77,9 +89,13 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.nd
     K, n, _ = A.shape
     B = np.broadcast_to(B, (K, n, B.shape[-1]))
     m = B.shape[-1]
+    dx = np.ones(n) if x_scale is None else np.asarray(x_scale, float)
+    du = np.ones(m) if u_scale is None else np.asarray(u_scale, float)
     M = np.zeros((K, n + m, n + m))
     dt = np.asarray(dt, float)[:, None, None]
-    M[:, :n, :n] = A * dt
-    M[:, :n, n:] = B * dt
+    M[:, :n, :n] = A * (dt * dx[None, None, :] / dx[None, :, None])
+    M[:, :n, n:] = B * (dt * du[None, None, :] / dx[None, :, None])
     E = expm_batch(M)
-    return E[:, :n, :n], E[:, :n, n:]
+    Ad = E[:, :n, :n] * (dx[None, :, None] / dx[None, None, :])
+    Bd = E[:, :n, n:] * (dx[None, :, None] / du[None, None, :])
+    return Ad, Bd

@@ -185,16 +185,18 @@ class WaypointGuidance:
         ----------
         x0 : numpy.ndarray, shape (12,)
             Current state; ``x0[psi]`` is the heading the references start from.
-        psi_cmd, z_target : float
-            From :meth:`commands`.
+        psi_cmd : float
+            From :meth:`commands`, rad.
+        z_target : float
+            Target down position in the frame of ``x0`` (relative when ``x0`` is), m.
         tau : numpy.ndarray, shape (K,)
             Node times after now, s.
 
         Returns
         -------
         numpy.ndarray, shape (K, 12)
-            References; heading unwrapped around ``x0[psi]``, ``p_n_z`` absolute, the
-            horizontal position entries are zero (not tracked).
+            References; heading unwrapped around ``x0[psi]``, ``p_n_z`` in the frame of
+            ``x0``; the horizontal position entries are zero (not tracked).
         """
         c = self.cfg
         V = c.speed_cmd

@@ -261,7 +261,7 @@ CONTROLLER_TUNING: list[FmuVar] = [
         "fixed",
         "",
         "L1 penalty per metre of keep-out violation (exact penalty)",
-        1e4,
+        1e3,
         min=1.0,
     ),
     FmuVar(

@@ -25,8 +25,8 @@ def test_parse_obstacles_skips_inactive_and_bad_slots():
     raw = _raw([1, 0, 100, 200, -1000, 1, 2, 3, 50], [0, 0, 1, 1, 1, 0, 0, 0, 5], [1, 1, np.nan, 0, 0, 0, 0, 0, 10])
     obs, msgs = parse_obstacles(raw, np.array([10.0, 20.0, -990.0]))
     assert obs.count == 1 and obs.slot.tolist() == [0]
-    # north/east relative to the aircraft, down absolute
-    np.testing.assert_allclose(obs.p[0], [90.0, 180.0, -1000.0])
+    # relative to the aircraft
+    np.testing.assert_allclose(obs.p[0], [90.0, 180.0, -10.0])
     np.testing.assert_allclose(obs.v[0], [1, 2, 3])
     assert len(msgs) == 1 and "slot 2" in msgs[0]
 
