@@ -214,6 +214,7 @@ class MpcController:
             soft_index=(I_U, I_PHI, I_THETA),
             soft_scale=np.array([1.0, 0.05, 0.05]),
             n_keepout=MAX_OBSTACLES,
+            nominal=self._discretise(np.tile(self._trim_state(), (self.N, 1)))[:2],
             keepout_slack_weight=(1.0, float(v["w_avoid_slack"])),
             settings={"max_iter": int(v["qp_max_iter"])},
         )
@@ -259,6 +260,12 @@ class MpcController:
         if int(full["wp_count"]) > MAX_WAYPOINTS:
             raise ConfigError(f"wp_count = {full['wp_count']}: at most {MAX_WAYPOINTS} waypoints")
         return cls(full)
+
+    def _trim_state(self) -> np.ndarray:
+        """Straight and level flight at the commanded speed, heading north, shape (12,)."""
+        x = np.zeros(N_X)
+        x[I_U] = self.speed_cmd
+        return x
 
     def _trim(self, speed: float) -> np.ndarray:
         """Level-flight input of the controller's model at ``speed``, N and N m."""

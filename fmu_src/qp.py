@@ -101,6 +101,9 @@ class LtvMpcQp:
         they cannot be met.
     pos_index : tuple of int
         The three state components the keep-out normals multiply (position).
+    nominal : tuple of numpy.ndarray, optional
+        Typical ``(Ad, Bd)``, shapes (N, n_x, n_x) and (N, n_x, n_u), from which the fixed
+        problem scaling is computed (identity dynamics blocks if omitted).
     settings : dict
         Extra OSQP settings.
     """
@@ -122,6 +125,7 @@ class LtvMpcQp:
         keepout_slack_weight: tuple[float, float] = (1.0, 1e4),
         pos_index: tuple[int, int, int] = (0, 1, 2),
         settings: dict | None = None,
+        nominal: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.n_x, self.n_u, self.N = n_x, n_u, N
         self.soft_index = np.asarray(soft_index, int)
@@ -236,6 +240,7 @@ class LtvMpcQp:
         # The placeholders stay 1.0 in the set-up matrix so that no structural entry is
         # an explicit zero that a conversion could drop; solve() overwrites them.
         self._Ax = A.data.copy()
+        self._A = A  # unscaled values, for the residual check
 
         self._q = np.zeros(self.n_z)
         self._q[self.isl : self.ia] = self._slack_lin
@@ -246,6 +251,24 @@ class LtvMpcQp:
         self._u[self.r_u[0] : self.r_u[1]] = np.tile(np.minimum(u_hi, _OSQP_INF), N)
         self._l[self.r_slack[0] : self.r_slack[1]] = 0.0
 
+        # Fixed equilibration (Ruiz) of the KKT matrix, computed once from nominal values.
+        # OSQP's own scaling is off: it would be recomputed from every update (costly) and
+        # would make the iterates depend on the history of updates, so that a restored
+        # state could not reproduce them bit for bit.
+        A_nom = A.copy()
+        if nominal is not None:
+            A_nom.data[self._pos_A] = -np.asarray(nominal[0])[1:]
+            A_nom.data[self._pos_B] = -np.asarray(nominal[1])
+        A_nom.data[self._pos_K] = 1.0 / np.sqrt(3.0)
+        self._D, self._E, self._c = _ruiz(P, A_nom)
+        P_cols = np.repeat(np.arange(self.n_z), np.diff(P.indptr))
+        P_s = P.copy()
+        P_s.data = self._c * P.data * self._D[P.indices] * self._D[P_cols]
+        A_cols = np.repeat(np.arange(self.n_z), np.diff(A.indptr))
+        self._fA = self._E[A.indices] * self._D[A_cols]
+        A_s = A.copy()
+        A_s.data = A.data * self._fA
+
         opts = dict(
             verbose=False,
             warm_starting=True,
@@ -254,11 +277,16 @@ class LtvMpcQp:
             eps_rel=1e-3,
             max_iter=400,
             adaptive_rho=True,
+            # A fixed adaptation interval: the default (0) times the iterations, which makes
+            # the iterates depend on the machine's load and a restored state irreproducible.
+            adaptive_rho_interval=25,
+            scaling=0,  # see the fixed equilibration above
             check_termination=10,
         )
         opts.update(settings or {})
         self.solver = osqp.OSQP()
-        self.solver.setup(P, self._q, A, self._l, self._u, **opts)
+        q_s, l_s, u_s = self._scaled_vectors()
+        self.solver.setup(P_s, q_s, A_s, l_s, u_s, **opts)
         self._rho0 = float(opts.get("rho", 0.1))
         self.reset_warm_start()
 
@@ -341,19 +369,20 @@ class LtvMpcQp:
         qx[-1] = -(self._P_N @ x_ref[-1])
         self._q[self.ix : self.iu] = qx.ravel()
         self._q[self.iu : self.isl] = -(self._R * u_ref).ravel()
-        self.solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+        q_s, l_s, u_s = self._scaled_vectors()
+        self.solver.update(q=q_s, l=l_s, u=u_s, Ax=self._Ax * self._fA)
         # Warm start from the shifted plan (primal) and the last duals, explicitly, so that a
         # restored state reproduces the same iterations.
         z = np.zeros(self.n_z)
         if warm_U is not None and warm_X is not None:
             z[self.ix : self.iu] = warm_X.ravel()
             z[self.iu : self.isl] = warm_U.ravel()
-        self.solver.warm_start(x=z, y=self.y)
+        self.solver.warm_start(x=z / self._D, y=self._c * self.y / self._E)
         t_update = time.perf_counter() - t0
         res = self.solver.solve(raise_error=False)
         info = res.info
         if np.all(np.isfinite(res.y)):
-            self.y = np.array(res.y)
+            self.y = np.asarray(res.y) * self._E / self._c
             # Apply the adapted step size explicitly: the solver then holds exactly the memory
             # (x, y, rho) that get_memory() reports, and a restored copy repeats the iterations.
             rho = float(info.rho_estimate)
@@ -362,7 +391,7 @@ class LtvMpcQp:
                 self.solver.update_settings(rho=rho)
         else:
             self.reset_warm_start()
-        z = np.asarray(res.x)
+        z = np.asarray(res.x) * self._D
         status_val = int(info.status_val)
         finite = z.size == self.n_z and bool(np.all(np.isfinite(z)))
         ok = finite and status_val in (1, 2, 7, 8)  # solved, inaccurate, max-iter, time-limit
@@ -390,6 +419,48 @@ class LtvMpcQp:
 
     def _eval_dyn_residual(self, z: np.ndarray, rhs: np.ndarray) -> float:
         """Max violation of the dynamics rows for a primal ``z``."""
-        A = self.solver._derivative_cache["A"]
+        self._A.data[:] = self._Ax
         a, b = self.r_dyn
-        return float(np.max(np.abs(A[a:b] @ z - rhs.ravel())))
+        return float(np.max(np.abs((self._A @ z)[a:b] - rhs.ravel())))
+
+    def _scaled_vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``q``, ``l``, ``u`` in the equilibrated problem (infinite bounds stay infinite)."""
+        inf = _OSQP_INF
+        l_s = np.where(self._l <= -inf, -inf, self._l * self._E)
+        u_s = np.where(self._u >= inf, inf, self._u * self._E)
+        return self._c * self._D * self._q, l_s, u_s
+
+
+def _ruiz(P: sp.csc_matrix, A: sp.csc_matrix, iterations: int = 15) -> tuple[np.ndarray, np.ndarray, float]:
+    """Ruiz equilibration of the KKT matrix ``[[P, A'], [A, 0]]`` and a cost scaling.
+
+    Parameters
+    ----------
+    P : scipy.sparse.csc_matrix, shape (n, n)
+        Upper triangle of the Hessian.
+    A : scipy.sparse.csc_matrix, shape (m, n)
+
+    Returns
+    -------
+    D : numpy.ndarray, shape (n,)
+        Variable scaling, ``x = D x~``.
+    E : numpy.ndarray, shape (m,)
+        Constraint scaling.
+    c : float
+        Cost scaling.
+    """
+    n, m = P.shape[0], A.shape[0]
+    Pf = abs(P + sp.triu(P, 1).T).tocsc()
+    Aa = abs(A).tocsc()
+    D, E = np.ones(n), np.ones(m)
+    for _ in range(iterations):
+        Ps = sp.diags(D) @ Pf @ sp.diags(D)
+        As = sp.diags(E) @ Aa @ sp.diags(D)
+        col = np.maximum(np.asarray(Ps.max(axis=0).todense()).ravel(), np.asarray(As.max(axis=0).todense()).ravel())
+        row = np.asarray(As.max(axis=1).todense()).ravel()
+        D /= np.sqrt(np.clip(col, 1e-4, 1e4))
+        E /= np.sqrt(np.clip(row, 1e-4, 1e4))
+    Ps = sp.diags(D) @ Pf @ sp.diags(D)
+    mean_col = float(np.mean(np.asarray(Ps.max(axis=0).todense()).ravel()))
+    c = 1.0 / np.clip(mean_col, 1e-4, 1e4)
+    return D, E, float(c)

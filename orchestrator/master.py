@@ -57,6 +57,37 @@ class LogRecord:
     message: str
 
 
+#: Log records by instance name. fmpy's native logger proxy keeps a single Python
+#: logger per process, so one shared callback routes every message by its instance.
+_LOGS: dict[str, list[LogRecord]] = {}
+_CALLBACKS: list[fmi2CallbackFunctions] = []
+
+
+def _shared_callbacks() -> fmi2CallbackFunctions:
+    """The process-wide FMI callbacks (created once and kept alive)."""
+    if _CALLBACKS:
+        return _CALLBACKS[0]
+    from fmpy import calloc, free
+    from fmpy.logging import addLoggerProxy
+
+    def text(b: bytes | None) -> str:
+        return "" if b is None else b.decode(errors="replace")
+
+    def logger(component, instance, status, category, message):
+        # Runs inside a ctypes callback: it must never raise.
+        name = text(instance)
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+        _LOGS.get(name, _LOGS.setdefault("<unknown>", [])).append(LogRecord(name, label, text(category), text(message)))
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(ctypes.byref(cb))
+    _CALLBACKS.append(cb)
+    return cb
+
+
 class FmuComponent:
     """One FMU instance driven through fmpy, with named inputs and outputs.
 
@@ -90,7 +121,10 @@ class FmuComponent:
             self._out_groups.setdefault(typ, ([], []))
             self._out_groups[typ][0].append(i)
             self._out_groups[typ][1].append(vr)
-        self._callbacks = self._make_callbacks()
+        self._callbacks = _shared_callbacks()
+        if instance_name in _LOGS:
+            raise MasterError(f"{self.fmu_path.name}: instance name {instance_name!r} is already in use")
+        _LOGS[instance_name] = self.log
         self.fmu = FMU2Slave(
             guid=md.guid,
             unzipDirectory=self._unzip,
@@ -114,25 +148,6 @@ class FmuComponent:
         except MasterError:
             self.close()
             raise
-
-    def _make_callbacks(self) -> fmi2CallbackFunctions:
-        from fmpy import calloc, free
-        from fmpy.logging import addLoggerProxy
-
-        def text(b: bytes | None) -> str:
-            return "" if b is None else b.decode(errors="replace")
-
-        def logger(component, instance, status, category, message):
-            # Runs inside a ctypes callback: it must never raise.
-            label = _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
-            self.log.append(LogRecord(text(instance), label, text(category), text(message)))
-
-        cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(logger)
-        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(ctypes.byref(cb))
-        return cb
 
     def _call(self, what: str, t: float, fn):
         try:
@@ -187,6 +202,7 @@ class FmuComponent:
             if self._worst_status <= 3:  # after fmi2Fatal even fmi2FreeInstance is not allowed
                 self.fmu.freeInstance()
         finally:
+            _LOGS.pop(self.name, None)
             shutil.rmtree(self._unzip, ignore_errors=True)
 
 
