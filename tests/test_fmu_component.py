@@ -239,3 +239,22 @@ def test_inconsistent_mission_fails_initialisation(fmus):
     with pytest.raises(MasterError) as exc:
         FmuComponent(fmus["controller"], "bad_mission", bad, CONTROLLER_VARIABLES)
     assert "wp01" in str(exc.value)
+
+
+@pytest.mark.parametrize("key", ["controller", "plant"])
+def test_fmutool_check_is_clean(fmus, key):
+    """fmu-manipulation-toolbox's conformity and semantic checks (laxer than fmpy's, also gated)."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    beside = Path(sys.executable).with_name("fmutool")  # the test extra installs it beside python
+    exe = str(beside) if beside.exists() else shutil.which("fmutool")
+    if exe is None:
+        pytest.skip("fmutool (fmu-manipulation-toolbox, a test extra) is not installed")
+    out = subprocess.run([exe, "-input", str(fmus[key]), "-check"], capture_output=True, text=True, timeout=120)
+    text = out.stdout + out.stderr
+    assert out.returncode == 0, text
+    assert "compliant with FMI-2.0" in text and "No semantic error" in text, text
+    assert "ERROR" not in text.replace("No semantic error", ""), text
