@@ -214,7 +214,10 @@ class MpcController:
             soft_index=(I_U, I_PHI, I_THETA),
             soft_scale=np.array([1.0, 0.05, 0.05]),
             n_keepout=MAX_OBSTACLES,
-            nominal=self._discretise(np.tile(self._trim_state(), (self.N, 1)))[:2],
+            nominal=self._discretise(
+                np.tile(self._trim_state(), (self.N, 1)),
+                np.broadcast_to(position_attitude_jacobian(self._trim_state()[None, :]), (self.N, 3, 3)),
+            )[:2],
             keepout_slack_weight=(1.0, float(v["w_avoid_slack"])),
             settings={"max_iter": int(v["qp_max_iter"])},
         )
@@ -375,13 +378,17 @@ class MpcController:
                 plan[:, 0:3] += np.outer(self._tau_all, R_nb @ x[VEL])
             else:
                 plan = warm_X
-            lin = plan[:-1] if self.mode == 1 else np.tile(x0, (self.N, 1))
             t_m = time.perf_counter()
-            Ad, Bd, e_aff = self._discretise(lin)
+            J_plan = position_attitude_jacobian(plan)  # (N+1, 3, 3): coupling and track directions
+            if self.mode == 1:
+                Ad, Bd, e_aff = self._discretise(plan[:-1], J_plan[:-1])
+            else:
+                lin = np.tile(x0, (self.N, 1))
+                Ad, Bd, e_aff = self._discretise(lin, np.broadcast_to(J_plan[0], (self.N, 3, 3)))
             model_time += time.perf_counter() - t_m
             e = np.einsum("kij,j->ki", Bd, self.d_hat / self.u_scale) + e_aff
             if self.avoid and obs.count:
-                track = self._track(plan[1:])
+                track = np.stack([J_plan[1:, 1, 2], -J_plan[1:, 0, 2]], axis=1)  # e_z x (R v) = [-v_e, v_n]
                 n, lo = keepout_rows(plan[1:, 0:3], track, obs, o_pred, self.clearance, self.band)
                 normals, lower = self._no_keepout[0].copy(), self._no_keepout[1].copy()
                 normals[:, obs.slot], lower[:, obs.slot] = n, lo
@@ -432,13 +439,16 @@ class MpcController:
         return out
 
     # --- helpers ----------------------------------------------------------------------------
-    def _discretise(self, lin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """ZOH of the SDC model linearised along ``lin`` (N, 12): ``Ad``, ``Bd`` (scaled), affine term."""
+    def _discretise(self, lin: np.ndarray, Jp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ZOH of the SDC model along ``lin`` (N, 12): ``Ad``, ``Bd`` (scaled inputs), affine term.
+
+        ``Jp`` (N, 3, 3) is :func:`fmu_src.sdc.position_attitude_jacobian` at ``lin``, used
+        when ``attitude_coupling`` is on.
+        """
         A = self.model.A(lin)
         if not self.coupling:
             Ad, Bd = zoh(A, self.B_scaled, self.dt, self._zoh_x_scale, self._zoh_u_scale[:N_U])
             return Ad, Bd, np.zeros((self.N, N_X))
-        Jp = position_attitude_jacobian(lin)
         A[:, 0:3, 6:9] = Jp
         # Affine column so that the model stays exact on the linearisation trajectory.
         B = np.zeros((self.N, N_X, N_U + 1))
@@ -446,12 +456,6 @@ class MpcController:
         B[:, 0:3, N_U] = -np.einsum("kij,kj->ki", Jp, lin[:, EUL])
         Ad, Bd = zoh(A, B, self.dt, self._zoh_x_scale, self._zoh_u_scale)
         return Ad, Bd[:, :, :N_U], Bd[:, :, N_U]
-
-    @staticmethod
-    def _track(plan: np.ndarray) -> np.ndarray:
-        """Horizontal NED velocity along plan states (N, 12), shape (N, 2)."""
-        J = position_attitude_jacobian(plan)  # d/dpsi column is e_z x (R v) = [-v_e, v_n, 0]
-        return np.stack([J[:, 1, 2], -J[:, 0, 2]], axis=1)
 
     def _absolute_plan(self) -> np.ndarray:
         X = self.plan_X.copy()

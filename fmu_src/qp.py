@@ -383,10 +383,13 @@ class LtvMpcQp:
         info = res.info
         if np.all(np.isfinite(res.y)):
             self.y = np.asarray(res.y) * self._E / self._c
-            # Apply the adapted step size explicitly: the solver then holds exactly the memory
-            # (x, y, rho) that get_memory() reports, and a restored copy repeats the iterations.
+            # Keep the step size a known value, so that the solver holds exactly the memory
+            # (x, y, rho) that get_memory() reports and a restored copy repeats the iterations:
+            # if OSQP adapted it inside the solve, or its estimate moved by more than the
+            # adaptation tolerance, apply the estimate explicitly (a refactorisation, so only
+            # then).
             rho = float(info.rho_estimate)
-            if rho != self.rho:
+            if info.rho_updates > 0 or not (self.rho / 5.0 <= rho <= self.rho * 5.0):
                 self.rho = rho
                 self.solver.update_settings(rho=rho)
         else:
