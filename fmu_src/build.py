@@ -5,8 +5,20 @@ The logic behind ``build_fmu.py``. Each FMU bundles the packages ``plant`` and
 builds too) under ``resources/``, plus:
 
 * ``resources/build_info.json``: a SHA-256 over the sources (every ``.py`` file of
-  ``plant/`` and ``fmu_src/``), used by :func:`fmu_is_stale`;
-* ``resources/requirements.txt``: the runtime packages, for ``pythonfmu deploy``.
+  ``plant/`` and ``fmu_src/``, and the C sources of ``fmu_src/native/``), used by
+  :func:`fmu_is_stale`;
+* ``resources/requirements.txt``: the runtime packages, for ``pythonfmu deploy``;
+* ``resources/python_env.json``: the interpreter that built the FMU (executable, prefix,
+  shared libpython, site-packages, package versions).
+
+The native-host step (Linux): pythonfmu's binary leaves every Python symbol undefined, so
+only a Python process can load it. The build compiles ``fmu_src/native/pythonfmu_proxy.c``
+with the system C compiler into ``binaries/linux64/<model>.so`` and keeps pythonfmu's
+binary next to it as ``<model>.pythonfmu.so``. In a Python host the proxy only forwards the
+calls; in any other host it first starts the build interpreter (its shared libpython, its
+site-packages) in the process. Without a C compiler, Python headers or a shared libpython
+the step is skipped with a :class:`NativeHostWarning`, and the FMU still works in Python
+hosts such as fmpy. See ``docs/fmu_in_other_tools.md``.
 
 Examples
 --------
@@ -21,11 +33,20 @@ from __future__ import annotations
 import argparse
 import datetime
 import hashlib
+import importlib.metadata
 import importlib.util
 import json
+import os
+import platform
+import re
+import shlex
 import shutil
+import site
+import subprocess
 import sys
+import sysconfig
 import tempfile
+import warnings
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,13 +61,30 @@ from plant.state import STATE_NAMES
 #: Archive names of the files the build adds to ``resources/``.
 BUILD_INFO = "resources/build_info.json"
 REQUIREMENTS = "resources/requirements.txt"
+PYTHON_ENV = "resources/python_env.json"
 
 #: Runtime packages of the FMUs (the Python that runs them must have these).
 RUNTIME_REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "osqp>=1.0")
 
+#: The C source of the native-host proxy, relative to the ``fmu_src`` package.
+NATIVE_PROXY_SOURCE = "native/pythonfmu_proxy.c"
+
+#: Modes of the native-host step: try and warn on failure, fail the build, or leave it out.
+NATIVE_HOST_MODES = ("auto", "require", "off")
+
+#: FMI 2.0 platform folder of the Linux x86-64 binary (the one pythonfmu ships).
+LINUX_PLATFORM = "linux64"
+
+#: Seconds the C compiler may take for the proxy.
+COMPILE_TIMEOUT = 120.0
+
 
 class BuildError(RuntimeError):
     """An FMU cannot be built: a missing source, a failed build or an invalid result."""
+
+
+class NativeHostWarning(UserWarning):
+    """The native-host step was skipped: the FMU then loads in Python hosts (fmpy) only."""
 
 
 @dataclass(frozen=True)
@@ -156,7 +194,9 @@ def package_dirs() -> tuple[Path, Path]:
 
 
 def source_files(roots: Sequence[Path] | None = None) -> dict[str, Path]:
-    """The ``.py`` source files that go into the hash, by ``<package>/<relative path>``.
+    """The source files that go into the hash, by ``<package>/<relative path>``.
+
+    Every ``.py`` file, and the ``.c`` and ``.h`` files of a ``native/`` folder.
 
     Parameters
     ----------
@@ -166,11 +206,12 @@ def source_files(roots: Sequence[Path] | None = None) -> dict[str, Path]:
     files: dict[str, Path] = {}
     for root in roots if roots is not None else package_dirs():
         root = Path(root)
-        for p in sorted(root.rglob("*.py")):
+        found = [*root.rglob("*.py"), *root.glob("native/*.c"), *root.glob("native/*.h")]
+        for p in sorted(found):
             if "__pycache__" in p.parts:
                 continue
             files[f"{root.name}/{p.relative_to(root).as_posix()}"] = p
-    return files
+    return dict(sorted(files.items()))
 
 
 def source_digest(roots: Sequence[Path] | None = None) -> tuple[str, dict[str, str]]:
@@ -212,6 +253,258 @@ def fmu_is_stale(fmu_path: Path, roots: Sequence[Path] | None = None) -> bool:
     return info.get("source_sha256") != source_digest(roots)[0]
 
 
+# --- the build interpreter and the native-host step ----------------------------------------
+
+
+def _requirement_names() -> list[str]:
+    """Distribution names of :data:`RUNTIME_REQUIREMENTS` (``numpy>=1.24`` -> ``numpy``)."""
+    return [re.split(r"[<>=!~;\[ ]", r, maxsplit=1)[0] for r in RUNTIME_REQUIREMENTS]
+
+
+def find_libpython() -> Path | None:
+    """The shared libpython of the running interpreter, or None if it has none.
+
+    First the library mapped into this process (exactly the one the interpreter runs on),
+    then the ``sysconfig`` locations (``LIBDIR``, ``LIBDIR/MULTIARCH``, ``LIBPL``).
+
+    Returns
+    -------
+    pathlib.Path or None
+        Absolute path, e.g. ``/usr/lib/x86_64-linux-gnu/libpython3.11.so.1.0``.
+    """
+    stem = f"libpython{sysconfig.get_config_var('LDVERSION') or sysconfig.get_python_version()}.so"
+    try:
+        with open("/proc/self/maps", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                path = line.split(maxsplit=5)[-1].strip()
+                if Path(path).name.startswith(stem) and Path(path).is_file():
+                    return Path(path)
+    except OSError:
+        pass
+    # An interpreter linked statically may still come with the shared library of the same build
+    # (Debian's python3 and libpython3.X, for example).
+    names = [n for n in (sysconfig.get_config_var("INSTSONAME"), sysconfig.get_config_var("LDLIBRARY")) if n]
+    names += [f"{stem}.1.0", stem]
+    libdir = sysconfig.get_config_var("LIBDIR") or ""
+    dirs = [
+        libdir,
+        os.path.join(libdir, sysconfig.get_config_var("MULTIARCH") or ""),
+        sysconfig.get_config_var("LIBPL"),
+    ]
+    for d in filter(None, dirs):
+        for n in dict.fromkeys(names):
+            p = Path(d) / n
+            if n.startswith(stem) and p.is_file():
+                return p.resolve()
+    return None
+
+
+def site_package_dirs() -> list[str]:
+    """Folders the FMU's Python code imports from: site-packages, and where the runtime packages are.
+
+    Returns
+    -------
+    list of str
+        Existing absolute folders, without duplicates, site-packages first.
+    """
+    dirs = list(site.getsitepackages())
+    if site.ENABLE_USER_SITE:
+        dirs.append(site.getusersitepackages())
+    for name in _requirement_names():
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.submodule_search_locations:
+            dirs.append(str(Path(next(iter(spec.submodule_search_locations))).parent))
+        elif spec is not None and spec.origin:
+            dirs.append(str(Path(spec.origin).parent))
+    out: list[str] = []
+    for d in dirs:
+        d = os.path.abspath(d)
+        if d not in out and os.path.isdir(d):
+            out.append(d)
+    return out
+
+
+def python_environment() -> dict:
+    """A record of the interpreter that builds the FMUs: what a host needs to run them.
+
+    Returns
+    -------
+    dict
+        ``python`` (version, implementation, executable, prefix, base_prefix, libpython,
+        platform), ``site_packages``, ``requirements`` and ``packages`` (installed versions).
+    """
+    libpython = find_libpython()
+    packages = {}
+    for name in [*_requirement_names(), "pythonfmu"]:
+        try:
+            packages[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            packages[name] = None
+    return {
+        "python": {
+            "version": platform.python_version(),
+            "implementation": sys.implementation.name,
+            "executable": sys.executable,
+            "prefix": sys.prefix,
+            "base_prefix": sys.base_prefix,
+            "libpython": str(libpython) if libpython else None,
+            "platform": sysconfig.get_platform(),
+        },
+        "site_packages": site_package_dirs(),
+        "requirements": list(RUNTIME_REQUIREMENTS),
+        "packages": packages,
+    }
+
+
+def find_c_compiler() -> list[str] | None:
+    """The C compiler command: ``$CC`` if set and found, else the first of cc, gcc, clang on PATH."""
+    env_cc = shlex.split(os.environ.get("CC", ""))
+    if env_cc and shutil.which(env_cc[0]):
+        return [shutil.which(env_cc[0]) or env_cc[0], *env_cc[1:]]
+    for name in ("cc", "gcc", "clang"):
+        found = shutil.which(name)
+        if found:
+            return [found]
+    return None
+
+
+def _c_string(text: str) -> str:
+    """A C string literal of ``text`` (UTF-8 bytes; quotes, backslashes and non-ASCII escaped)."""
+    out = []
+    for b in text.encode("utf-8"):
+        if b in b'"\\?':
+            out.append("\\" + chr(b))
+        elif 0x20 <= b < 0x7F:
+            out.append(chr(b))
+        else:
+            out.append(f"\\{b:03o}")
+    return '"' + "".join(out) + '"'
+
+
+@dataclass(frozen=True)
+class NativeHostResult:
+    """Outcome of the native-host step for one FMU.
+
+    Attributes
+    ----------
+    status : {"proxy", "skipped"}
+        ``proxy``: the FMU's Linux binary is the proxy; ``skipped``: pythonfmu's binary as built.
+    reason : str
+        Why it was skipped ("" for ``proxy``).
+    files : dict of str to bytes
+        Archive members to replace or add.
+    compiler : str
+        The compiler command used ("" if none).
+    """
+
+    status: str
+    reason: str = ""
+    files: dict[str, bytes] = field(default_factory=dict)
+    compiler: str = ""
+
+    def record(self) -> dict[str, str]:
+        """The entry of ``build_info.json``."""
+        return {"status": self.status, "reason": self.reason, "compiler": self.compiler}
+
+
+def native_host_step(fmu_path: Path, model_name: str, env: dict) -> NativeHostResult:
+    """Compile the native-host proxy for one FMU built by pythonfmu.
+
+    Parameters
+    ----------
+    fmu_path : pathlib.Path
+        The FMU as pythonfmu wrote it (read only).
+    model_name : str
+        Model identifier = file stem of the binary.
+    env : dict
+        :func:`python_environment` of the build interpreter.
+
+    Returns
+    -------
+    NativeHostResult
+        With ``status == "proxy"``, ``files`` holds ``binaries/linux64/<model>.so`` (the proxy)
+        and ``binaries/linux64/<model>.pythonfmu.so`` (pythonfmu's binary). Otherwise
+        ``status == "skipped"`` and ``reason`` says what is missing; nothing raises.
+    """
+    binary = f"binaries/{LINUX_PLATFORM}/{model_name}.so"
+    backend = f"{model_name}.pythonfmu.so"
+    if not sys.platform.startswith("linux"):
+        return NativeHostResult("skipped", f"the native-host step is for Linux builds (this is {sys.platform})")
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return NativeHostResult(
+            "skipped", f"pythonfmu's {LINUX_PLATFORM} binary is x86-64, this is {platform.machine()}"
+        )
+    with zipfile.ZipFile(fmu_path) as z:
+        if binary not in z.namelist():
+            return NativeHostResult("skipped", f"the FMU has no {binary}")
+        original = z.read(binary)
+    source = package_dirs()[1] / NATIVE_PROXY_SOURCE
+    if not source.is_file():
+        return NativeHostResult("skipped", f"missing {source} (fmu_src/native/*.c must be installed as package data)")
+    libpython = env["python"]["libpython"]
+    if not libpython:
+        return NativeHostResult(
+            "skipped",
+            f"the build interpreter {sys.executable} has no shared libpython (libpython"
+            f"{sysconfig.get_python_version()}.so; Py_ENABLE_SHARED={sysconfig.get_config_var('Py_ENABLE_SHARED')})",
+        )
+    includes = list(dict.fromkeys(sysconfig.get_paths()[k] for k in ("include", "platinclude")))
+    if not (Path(includes[0]) / "Python.h").is_file():
+        return NativeHostResult(
+            "skipped", f"no Python.h in {includes[0]} (install the Python development headers, e.g. python3-dev)"
+        )
+    cc = find_c_compiler()
+    if cc is None:
+        return NativeHostResult("skipped", "no C compiler found (set CC, or install cc, gcc or clang)")
+    config = "\n".join(
+        [
+            "/* Written by fmu_src/build.py for this FMU and this build interpreter. */",
+            f"#define PROXY_LIBPYTHON {_c_string(libpython)}",
+            f"#define PROXY_EXECUTABLE {_c_string(env['python']['executable'])}",
+            f"#define PROXY_BACKEND {_c_string(backend)}",
+            "#define PROXY_SITE_DIRS " + "".join(f"{_c_string(d)}, " for d in env["site_packages"]),
+            "",
+        ]
+    )
+    with tempfile.TemporaryDirectory(prefix="uav_fmu_native_") as tmp:
+        (Path(tmp) / "proxy_config.h").write_text(config, encoding="utf-8")
+        out = Path(tmp) / f"{model_name}.so"
+        cmd = [
+            *cc,
+            "-shared",
+            "-fPIC",
+            "-O2",
+            "-std=gnu11",
+            "-fvisibility=hidden",
+            "-Wall",
+            f"-I{tmp}",
+            *(f"-I{d}" for d in includes),
+            "-o",
+            str(out),
+            str(source),
+            "-Wl,--no-undefined",  # no Python symbol may be linked: all are looked up at run time
+            "-ldl",
+            "-lpthread",
+        ]
+        try:
+            r = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            return NativeHostResult("skipped", f"running the C compiler failed: {e}", compiler=shlex.join(cc))
+        if r.returncode != 0 or not out.is_file():
+            tail = "\n".join((r.stderr or r.stdout).strip().splitlines()[-15:])
+            return NativeHostResult(
+                "skipped",
+                f"compiling {source.name} failed (exit {r.returncode}): {shlex.join(cmd)}\n{tail}",
+                compiler=shlex.join(cc),
+            )
+        proxy = out.read_bytes()
+    return NativeHostResult(
+        "proxy",
+        files={binary: proxy, f"binaries/{LINUX_PLATFORM}/{backend}": original},
+        compiler=shlex.join(cc),
+    )
+
+
 # --- build --------------------------------------------------------------------------------
 
 
@@ -246,7 +539,7 @@ def _stage_sources(stage: Path) -> list[Path]:
     return copies
 
 
-def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path) -> Path:
+def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path, native_host: str = "auto") -> Path:
     """Build one FMU from the staged package copies ``project`` and move it into ``out_dir``."""
     from pythonfmu import FmuBuilder
     from pythonfmu import __version__ as pythonfmu_version
@@ -259,6 +552,19 @@ def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path) -> 
     had_module = module in sys.modules
     try:
         built = Path(FmuBuilder.build_FMU(script, dest=tmp / spec.fmu_name, project_files=project))
+        env = python_environment()
+        if native_host == "off":
+            native = NativeHostResult("skipped", "disabled (native_host='off')")
+        else:
+            native = native_host_step(built, spec.model_name, env)
+            if native.status != "proxy" and native_host == "require":
+                raise BuildError(f"{spec.fmu_name}: the native-host step is required but not possible: {native.reason}")
+            if native.status != "proxy":
+                message = (
+                    f"{spec.fmu_name}: native-host step skipped: {native.reason}. The FMU loads in Python "
+                    "hosts such as fmpy, but not in a C/C++ FMI host (see docs/fmu_in_other_tools.md)."
+                )
+                warnings.warn(message, NativeHostWarning, stacklevel=2)
         info = {
             "fmu": spec.model_name,
             "source_sha256": digest,
@@ -266,6 +572,7 @@ def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path) -> 
             "pythonfmu": pythonfmu_version,
             "python": sys.version.split()[0],
             "built_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "native_host": native.record(),
         }
         complete_model_description(
             built,
@@ -277,6 +584,8 @@ def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path) -> 
             extra_files={
                 BUILD_INFO: json.dumps(info, indent=2, sort_keys=True).encode("utf-8"),
                 REQUIREMENTS: ("\n".join(RUNTIME_REQUIREMENTS) + "\n").encode("utf-8"),
+                PYTHON_ENV: json.dumps(env, indent=2).encode("utf-8"),
+                **native.files,
             },
         )
         _validate(built)
@@ -306,7 +615,9 @@ def _validate(fmu_path: Path) -> None:
         raise BuildError(f"{fmu_path.name} fails fmpy validation:\n  " + "\n  ".join(problems))
 
 
-def build_fmus(out_dir: Path, which: Sequence[str] = ("controller", "plant")) -> dict[str, Path]:
+def build_fmus(
+    out_dir: Path, which: Sequence[str] = ("controller", "plant"), *, native_host: str = "auto"
+) -> dict[str, Path]:
     """Build FMUs into ``out_dir``.
 
     Parameters
@@ -314,6 +625,11 @@ def build_fmus(out_dir: Path, which: Sequence[str] = ("controller", "plant")) ->
     out_dir : pathlib.Path
         Destination folder (created).
     which : sequence of {"controller", "plant"}
+    native_host : {"auto", "require", "off"}
+        The native-host step (Linux), which lets a C/C++ FMI host load the FMU: ``auto`` does
+        it when a C compiler, the Python headers and a shared libpython are there and
+        otherwise warns (:class:`NativeHostWarning`) and leaves pythonfmu's binary; ``require``
+        raises :class:`BuildError` instead of warning; ``off`` leaves it out.
 
     Returns
     -------
@@ -323,15 +639,18 @@ def build_fmus(out_dir: Path, which: Sequence[str] = ("controller", "plant")) ->
     Raises
     ------
     BuildError
-        A source is missing, pythonfmu failed, or the result does not validate.
+        A source is missing, pythonfmu failed, the result does not validate, or the
+        native-host step failed with ``native_host="require"``.
     """
     out_dir = Path(out_dir)
+    if native_host not in NATIVE_HOST_MODES:
+        raise BuildError(f"native_host = {native_host!r}; choose from {list(NATIVE_HOST_MODES)}")
     check_sources(which)
     with tempfile.TemporaryDirectory(prefix="uav_fmu_build_") as tmp:
         stage = Path(tmp) / "src"
         stage.mkdir()
         project = _stage_sources(stage)
-        return {key: _build_one(SPECS[key], out_dir, project, Path(tmp)) for key in which}
+        return {key: _build_one(SPECS[key], out_dir, project, Path(tmp), native_host) for key in which}
 
 
 # --- CLI ----------------------------------------------------------------------------------
@@ -360,6 +679,14 @@ def make_parser(prog: str = "build_fmu.py") -> argparse.ArgumentParser:
         "--check",
         action="store_true",
         help="build nothing; report which FMUs are stale and exit with 1 if any is, else 0",
+    )
+    p.add_argument(
+        "--native-host",
+        choices=NATIVE_HOST_MODES,
+        default="auto",
+        help="Linux: compile a small proxy (system C compiler) so that C/C++ FMI hosts load the FMU with "
+        "the build Python; 'auto' warns and skips it when no compiler, Python headers or shared libpython "
+        "is found, 'require' fails the build instead, 'off' leaves it out (default: %(default)s)",
     )
     return p
 
@@ -397,7 +724,15 @@ def main(argv: Sequence[str] | None = None, prog: str = "build_fmu.py") -> int:
         for k in which:
             if k not in todo:
                 print(f"{out / SPECS[k].fmu_name}: up to date (use --force to rebuild)")
-        for path in build_fmus(out, todo).values():
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", NativeHostWarning)
+            built = build_fmus(out, todo, native_host=args.native_host)
+        for w in caught:
+            if issubclass(w.category, NativeHostWarning):
+                print(f"{prog}: warning: {w.message}", file=sys.stderr)
+            else:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+        for path in built.values():
             print(f"{path}: built")
     except BuildError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)

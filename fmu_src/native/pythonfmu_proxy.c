@@ -17,13 +17,15 @@
  *      RTLD_GLOBAL (so that extension modules such as numpy find the Python symbols) and
  *      initialises it as if that interpreter (a virtual environment's python is fine) had
  *      been started: sys.executable, sys.prefix and site-packages come from it. It sets no
- *      environment variable, keeps the host's locale and signal handlers (UTF-8 mode, no
- *      Python signal handlers), and honours PYTHONHOME / PYTHONPATH if the user set them.
+ *      environment variable, keeps the host's locale and signal handlers (UTF-8 mode; no
+ *      Python signal handlers, and the host's SIGINT handler is put back after importing
+ *      the signal module, which would otherwise take it), and honours PYTHONHOME /
+ *      PYTHONPATH if the user set them.
  *      The site-packages folders recorded at build time are added to sys.path when missing;
  *   3. loads <model>.pythonfmu.so and forwards every call to it.
  *
  * A failure is reported through the logger of fmi2Instantiate (which then returns NULL).
- * Python is never finalised (numpy and scipy do not support it), as with pythonfmu itself
+ * Python is never finalised (numpy cannot be imported again after Py_Finalize), as with pythonfmu itself
  * when it did not start the interpreter.
  *
  * The configuration comes from proxy_config.h, written by the build:
@@ -42,6 +44,7 @@
 #include <dlfcn.h>
 #include <limits.h>
 #include <pthread.h>
+#include <signal.h>
 #include <stdarg.h>
 #include <stddef.h>
 #include <stdio.h>
@@ -175,6 +178,7 @@ static int start_python(void *py, char *err, size_t err_size)
     __typeof__(&PyImport_ImportModule) import_module;
     __typeof__(&PyObject_CallMethod) call_method;
     __typeof__(&Py_DecRef) decref;
+    __typeof__(&PyErr_Occurred) err_occurred;
     __typeof__(&PyErr_Print) err_print;
     PYSYM(pre_init_config, "PyPreConfig_InitPythonConfig");
     PYSYM(pre_initialize, "Py_PreInitialize");
@@ -190,6 +194,7 @@ static int start_python(void *py, char *err, size_t err_size)
     PYSYM(import_module, "PyImport_ImportModule");
     PYSYM(call_method, "PyObject_CallMethod");
     PYSYM(decref, "Py_DecRef");
+    PYSYM(err_occurred, "PyErr_Occurred");
     PYSYM(err_print, "PyErr_Print");
 
     /* UTF-8 mode, and the host's locale is left alone (no setlocale, no LC_CTYPE coercion). */
@@ -200,6 +205,9 @@ static int start_python(void *py, char *err, size_t err_size)
     pre.coerce_c_locale = 0;
     pre.coerce_c_locale_warn = 0;
     if (status_failed(exception, pre_initialize(&pre), "Py_PreInitialize", err, err_size)) return 0;
+
+    struct sigaction host_sigint;
+    sigaction(SIGINT, NULL, &host_sigint);
 
     PyConfig config;
     init_config(&config);
@@ -230,7 +238,13 @@ static int start_python(void *py, char *err, size_t err_size)
         decref(dir);
     }
     decref(site);
-    err_print(); /* a failure above is reported on stderr and cleared; importing will tell more */
+    if (err_occurred() != NULL) err_print(); /* reported on stderr and cleared; importing will tell more */
+
+    /* Importing the signal module installs Python's SIGINT handler even with
+     * install_signal_handlers = 0; import it now and give SIGINT back to the host. */
+    decref(import_module("_signal"));
+    if (err_occurred() != NULL) err_print();
+    sigaction(SIGINT, &host_sigint, NULL);
 
     save_thread(); /* pythonfmu takes the GIL with PyGILState_Ensure on every call */
     return 1;

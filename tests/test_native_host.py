@@ -1,0 +1,341 @@
+"""The FMUs in an FMI 2.0 host that is not Python: a minimal host in C, run in an empty environment.
+
+The host below is compiled with the system C compiler into ``tmp_path``. It ``dlopen``s
+``binaries/linux64/<model>.so`` of an extracted FMU, instantiates it with a logger,
+initialises it, sets a few real inputs, steps it at a fixed communication step, prints the
+requested outputs, then terminates and frees the instances. It links nothing but libc and
+libdl, and runs with ``env={}`` (as ``env -i``: no PATH, PYTHONHOME, PYTHONPATH or
+LD_PRELOAD), so everything Python must come from the FMU's native-host proxy.
+
+Skipped, with the reason, without a C compiler or on a platform other than Linux x86-64.
+The other tests here check that a build without a compiler still gives a working FMU.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import subprocess
+import sys
+import warnings
+import zipfile
+from pathlib import Path
+
+import fmpy
+import pytest
+from fmpy import read_model_description
+
+from fmu_src import build
+from plant.state import INPUT_NAMES
+
+# The host loads every FMU given on the command line (keeping all instances alive at once),
+# steps them all, then prints the outputs. Arguments:
+#   host STEPS DT  fmu SO_PATH RESOURCE_URI GUID [rVR=VALUE | yVR | iVR]...  [fmu ...]...
+# rVR=VALUE sets a real before fmi2ExitInitializationMode; yVR / iVR print a real / integer
+# output after the last step as "OUT <fmu index> y|i <vr> <value>". It also reports whether
+# its SIGINT disposition is still its own ("SIGINT host") or was taken by the FMU.
+HOST_C = r"""
+#define _POSIX_C_SOURCE 200809L
+#include <dlfcn.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef void *fmi2Component;
+typedef void *fmi2ComponentEnvironment;
+typedef unsigned int fmi2ValueReference;
+typedef int fmi2Status; /* 0 OK, 1 Warning, 2 Discard, 3 Error, 4 Fatal, 5 Pending */
+typedef struct {
+    void (*logger)(fmi2ComponentEnvironment, const char *, fmi2Status, const char *, const char *, ...);
+    void *(*allocateMemory)(size_t, size_t);
+    void (*freeMemory)(void *);
+    void (*stepFinished)(fmi2ComponentEnvironment, fmi2Status);
+    fmi2ComponentEnvironment componentEnvironment;
+} fmi2CallbackFunctions;
+
+typedef const char *(*GetStr)(void);
+typedef fmi2Component (*Instantiate)(const char *, int, const char *, const char *, const fmi2CallbackFunctions *,
+                                     int, int);
+typedef fmi2Status (*Setup)(fmi2Component, int, double, double, int, double);
+typedef fmi2Status (*Mode)(fmi2Component);
+typedef fmi2Status (*SetReal)(fmi2Component, const fmi2ValueReference *, size_t, const double *);
+typedef fmi2Status (*GetReal)(fmi2Component, const fmi2ValueReference *, size_t, double *);
+typedef fmi2Status (*GetInteger)(fmi2Component, const fmi2ValueReference *, size_t, int *);
+typedef fmi2Status (*DoStep)(fmi2Component, double, double, int);
+typedef void (*FreeInstance)(fmi2Component);
+
+static void logger(fmi2ComponentEnvironment env, const char *name, fmi2Status status, const char *category,
+                   const char *message, ...)
+{
+    va_list ap;
+    (void)env;
+    printf("LOG [%s] status=%d category=%s: ", name ? name : "?", status, category ? category : "");
+    va_start(ap, message);
+    vprintf(message, ap);
+    va_end(ap);
+    printf("\n");
+    fflush(stdout);
+}
+
+static void *sym(void *lib, const char *name)
+{
+    void *p = dlsym(lib, name);
+    if (p == NULL) {
+        printf("FAIL missing symbol %s: %s\n", name, dlerror());
+        exit(2);
+    }
+    return p;
+}
+
+#define CHECK(call, what)                                         \
+    do {                                                          \
+        fmi2Status s_ = (call);                                   \
+        if (s_ > 1) {                                             \
+            printf("FAIL %s returned status %d\n", what, s_);     \
+            return 3;                                             \
+        }                                                         \
+    } while (0)
+
+#define MAX_FMUS 4
+
+typedef struct {
+    void *lib;
+    fmi2Component c;
+    char **tokens;
+    int ntokens;
+} Fmu;
+
+int main(int argc, char **argv)
+{
+    static const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+    Fmu fmus[MAX_FMUS];
+    int nfmu = 0;
+    if (argc < 4) {
+        printf("usage: %s STEPS DT fmu SO URI GUID [rVR=VALUE|yVR|iVR]... [fmu ...]\n", argv[0]);
+        return 1;
+    }
+    int steps = atoi(argv[1]);
+    double dt = atof(argv[2]);
+    for (int a = 3; a < argc;) {
+        if (strcmp(argv[a], "fmu") != 0 || a + 3 >= argc || nfmu == MAX_FMUS) {
+            printf("FAIL bad arguments at %s\n", argv[a]);
+            return 1;
+        }
+        Fmu *f = &fmus[nfmu];
+        const char *so = argv[a + 1], *uri = argv[a + 2], *guid = argv[a + 3];
+        a += 4;
+        f->tokens = &argv[a];
+        f->ntokens = 0;
+        while (a < argc && strcmp(argv[a], "fmu") != 0) {
+            ++a;
+            ++f->ntokens;
+        }
+        f->lib = dlopen(so, RTLD_NOW | RTLD_LOCAL);
+        if (f->lib == NULL) {
+            printf("FAIL dlopen %s: %s\n", so, dlerror());
+            return 2;
+        }
+        printf("FMU %d version=%s platform=%s\n", nfmu, ((GetStr)sym(f->lib, "fmi2GetVersion"))(),
+               ((GetStr)sym(f->lib, "fmi2GetTypesPlatform"))());
+        char name[32];
+        snprintf(name, sizeof name, "fmu%d", nfmu);
+        f->c = ((Instantiate)sym(f->lib, "fmi2Instantiate"))(name, 1 /* fmi2CoSimulation */, guid, uri, &callbacks,
+                                                              0, 1);
+        if (f->c == NULL) {
+            printf("FAIL fmi2Instantiate returned NULL\n");
+            return 3;
+        }
+        CHECK(((Setup)sym(f->lib, "fmi2SetupExperiment"))(f->c, 0, 0.0, 0.0, 0, 0.0), "fmi2SetupExperiment");
+        CHECK(((Mode)sym(f->lib, "fmi2EnterInitializationMode"))(f->c), "fmi2EnterInitializationMode");
+        for (int t = 0; t < f->ntokens; ++t) {
+            if (f->tokens[t][0] == 'r') {
+                fmi2ValueReference vr = (fmi2ValueReference)strtoul(f->tokens[t] + 1, NULL, 10);
+                double v = atof(strchr(f->tokens[t], '=') + 1);
+                CHECK(((SetReal)sym(f->lib, "fmi2SetReal"))(f->c, &vr, 1, &v), "fmi2SetReal");
+            }
+        }
+        CHECK(((Mode)sym(f->lib, "fmi2ExitInitializationMode"))(f->c), "fmi2ExitInitializationMode");
+        ++nfmu;
+    }
+    for (int k = 0; k < steps; ++k)
+        for (int i = 0; i < nfmu; ++i)
+            CHECK(((DoStep)sym(fmus[i].lib, "fmi2DoStep"))(fmus[i].c, k * dt, dt, 1), "fmi2DoStep");
+    printf("STEPPED %d\n", steps);
+    struct sigaction sigint;
+    sigaction(SIGINT, NULL, &sigint);
+    printf("SIGINT %s\n", sigint.sa_handler == SIG_DFL ? "host" : "taken");
+    for (int i = 0; i < nfmu; ++i) {
+        Fmu *f = &fmus[i];
+        for (int t = 0; t < f->ntokens; ++t) {
+            char kind = f->tokens[t][0];
+            fmi2ValueReference vr = (fmi2ValueReference)strtoul(f->tokens[t] + 1, NULL, 10);
+            if (kind == 'y') {
+                double v;
+                CHECK(((GetReal)sym(f->lib, "fmi2GetReal"))(f->c, &vr, 1, &v), "fmi2GetReal");
+                printf("OUT %d y %u %.17g\n", i, vr, v);
+            } else if (kind == 'i') {
+                int v;
+                CHECK(((GetInteger)sym(f->lib, "fmi2GetInteger"))(f->c, &vr, 1, &v), "fmi2GetInteger");
+                printf("OUT %d i %u %d\n", i, vr, v);
+            }
+        }
+    }
+    for (int i = 0; i < nfmu; ++i) {
+        CHECK(((Mode)sym(fmus[i].lib, "fmi2Terminate"))(fmus[i].c), "fmi2Terminate");
+        ((FreeInstance)sym(fmus[i].lib, "fmi2FreeInstance"))(fmus[i].c);
+    }
+    printf("DONE\n");
+    fflush(stdout);
+    return 0;
+}
+"""
+
+STEPS, DT = 20, 0.1
+
+
+def _compiler_or_skip() -> list[str]:
+    if not sys.platform.startswith("linux") or platform.machine().lower() not in ("x86_64", "amd64"):
+        pytest.skip(
+            f"the native-host proxy is built for Linux x86-64 only (this is {sys.platform} {platform.machine()})"
+        )
+    cc = build.find_c_compiler()
+    if cc is None:
+        pytest.skip("no C compiler (cc, gcc or clang on PATH, or $CC): cannot compile the C FMI host")
+    return cc
+
+
+@pytest.fixture(scope="module")
+def host(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The C host program, compiled with the system C compiler."""
+    cc = _compiler_or_skip()
+    d = tmp_path_factory.mktemp("c_host")
+    (d / "host.c").write_text(HOST_C, encoding="utf-8")
+    exe = d / "host"
+    r = subprocess.run(
+        [*cc, "-std=c99", "-Wall", "-o", str(exe), str(d / "host.c"), "-ldl"], capture_output=True, text=True
+    )
+    assert r.returncode == 0, f"compiling the C host failed:\n{r.stderr}"
+    return exe
+
+
+def _native_or_skip(fmu: Path) -> None:
+    """Skip if the build could not do the native-host step here; fail if it tried and failed."""
+    info = build.read_build_info(fmu)
+    assert info is not None
+    native = info["native_host"]
+    if native["status"] != "proxy" and not any(w in native["reason"] for w in ("failed", "missing")):
+        pytest.skip(f"the build skipped the native-host step on this machine: {native['reason']}")
+    assert native["status"] == "proxy", native["reason"]
+
+
+def _fmu_args(fmu: Path, where: Path) -> tuple[list[str], dict[str, int], dict]:
+    """``fmu SO URI GUID`` of an extracted copy of ``fmu``; value references and start values by name."""
+    md = read_model_description(str(fmu))
+    unzipped = Path(fmpy.extract(str(fmu), unzipdir=str(where)))
+    so = unzipped / "binaries" / build.LINUX_PLATFORM / f"{md.coSimulation.modelIdentifier}.so"
+    args = ["fmu", str(so), (unzipped / "resources").as_uri(), md.guid]
+    return args, {v.name: v.valueReference for v in md.modelVariables}, {v.name: v.start for v in md.modelVariables}
+
+
+def _run(host: Path, args: list[str], cwd: Path) -> dict[tuple[int, str, int], float]:
+    """Run the host in an empty environment; the printed outputs by (fmu index, kind, vr)."""
+    r = subprocess.run(
+        [str(host), str(STEPS), str(DT), *args], env={}, cwd=cwd, capture_output=True, text=True, timeout=180
+    )
+    report = f"exit {r.returncode}\n--- stdout\n{r.stdout}\n--- stderr\n{r.stderr}"
+    assert r.returncode == 0, report
+    assert f"STEPPED {STEPS}" in r.stdout and r.stdout.rstrip().endswith("DONE"), report
+    assert "SIGINT host" in r.stdout, report  # Ctrl-C still stops the host
+    out = {}
+    for line in r.stdout.splitlines():
+        if line.startswith("OUT "):
+            _, i, kind, vr, value = line.split()
+            out[(int(i), kind, int(vr))] = float(value)
+    return out
+
+
+def test_controller_steps_in_a_c_host_with_an_empty_environment(
+    fmus: dict[str, Path], host: Path, tmp_path: Path
+) -> None:
+    fmu = fmus["controller"]
+    _native_or_skip(fmu)
+    args, vr, start = _fmu_args(fmu, tmp_path / "ctrl")
+    args += [f"r{vr['v_b_x']}=75", f"r{vr['p_n_z']}=-1000"]
+    args += [f"y{vr[n]}" for n in INPUT_NAMES] + [f"i{vr['status']}", f"i{vr['qp_iterations']}"]
+    out = _run(host, args, tmp_path)
+
+    u = {n: out[(0, "y", vr[n])] for n in INPUT_NAMES}
+    assert all(math.isfinite(v) for v in u.values()), u
+    p = {k: float(start[k]) for k in ("F_x_min", "F_x_max", "F_y_max", "F_z_min", "F_z_max")}
+    p.update({k: float(start[k]) for k in ("M_x_max", "M_y_max", "M_z_max")})
+    tol = 1e-6
+    assert p["F_x_min"] - tol <= u["F_b_x"] <= p["F_x_max"] + tol, u
+    assert abs(u["F_b_y"]) <= p["F_y_max"] + tol, u
+    assert p["F_z_min"] - tol <= u["F_b_z"] <= p["F_z_max"] + tol, u
+    for axis in "xyz":
+        assert abs(u[f"M_b_{axis}"]) <= p[f"M_{axis}_max"] + tol, u
+    weight = float(start["mass"]) * float(start["g"])
+    assert -2.0 * weight < u["F_b_z"] < -0.5 * weight, u  # level flight at 75 m/s: lift about the weight
+    assert out[(0, "i", vr["status"])] in (0, 1)  # solved (1: inaccurate, used)
+    assert out[(0, "i", vr["qp_iterations"])] > 0
+
+
+def test_controller_and_plant_together_in_one_c_host(fmus: dict[str, Path], host: Path, tmp_path: Path) -> None:
+    # The second FMU finds Python already started by the first one and only forwards.
+    for key in ("controller", "plant"):
+        _native_or_skip(fmus[key])
+    c_args, cvr, _ = _fmu_args(fmus["controller"], tmp_path / "ctrl")
+    p_args, pvr, _ = _fmu_args(fmus["plant"], tmp_path / "plant")
+    c_args += [f"r{cvr['v_b_x']}=75", f"r{cvr['p_n_z']}=-1000", f"i{cvr['status']}"]
+    p_args += [f"r{pvr['v_b_x_0']}=75", f"r{pvr['p_n_z_0']}=-1000", f"y{pvr['p_n_x']}", f"y{pvr['airspeed']}"]
+    out = _run(host, c_args + p_args, tmp_path)
+    assert out[(0, "i", cvr["status"])] in (0, 1)
+    x, airspeed = out[(1, "y", pvr["p_n_x"])], out[(1, "y", pvr["airspeed"])]
+    assert 100.0 < x < STEPS * DT * 75.0 + 1e-6  # no thrust: drag slows it down a little
+    assert 40.0 < airspeed <= 75.0 + 1e-9
+
+
+def test_fmu_records_its_python_and_requirements(fmus: dict[str, Path]) -> None:
+    for key, fmu in fmus.items():
+        name = build.SPECS[key].model_name
+        with zipfile.ZipFile(fmu) as z:
+            names = set(z.namelist())
+            req = z.read(build.REQUIREMENTS).decode().split()
+            env = json.loads(z.read(build.PYTHON_ENV))
+        assert req == list(build.RUNTIME_REQUIREMENTS)
+        assert env["python"]["executable"] == sys.executable
+        assert env["python"]["version"] == platform.python_version()
+        assert env["site_packages"] and all(Path(d).is_dir() for d in env["site_packages"])
+        assert all(env["packages"][n] for n in ("numpy", "scipy", "osqp"))
+        assert f"binaries/{build.LINUX_PLATFORM}/{name}.so" in names
+        if build.read_build_info(fmu)["native_host"]["status"] == "proxy":
+            assert f"binaries/{build.LINUX_PLATFORM}/{name}.pythonfmu.so" in names
+
+
+def test_build_without_a_c_compiler_warns_and_still_works_in_fmpy(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setattr(build, "find_c_compiler", lambda: None)
+    with pytest.warns(build.NativeHostWarning, match="native-host step skipped: .*no C compiler"):
+        fmu = build.build_fmus(tmp_path, which=("plant",))["plant"]
+    native = build.read_build_info(fmu)["native_host"]
+    assert native["status"] == "skipped" and "no C compiler" in native["reason"]
+    with zipfile.ZipFile(fmu) as z:
+        assert not [n for n in z.namelist() if n.endswith(".pythonfmu.so")]
+        assert build.PYTHON_ENV in z.namelist() and build.REQUIREMENTS in z.namelist()
+    res = fmpy.simulate_fmu(
+        str(fmu), stop_time=1.0, step_size=0.1, start_values={"v_b_x_0": 75.0, "p_n_z_0": -1000.0}, output=["p_n_x"]
+    )
+    assert 70.0 < res["p_n_x"][-1] <= 75.0 + 1e-9
+    with pytest.raises(build.BuildError, match="native-host step is required but not possible: no C compiler"):
+        build.build_fmus(tmp_path / "strict", which=("plant",), native_host="require")
+    assert not (tmp_path / "strict").exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", build.NativeHostWarning)
+        off = build.build_fmus(tmp_path / "off", which=("plant",), native_host="off")["plant"]
+    assert build.read_build_info(off)["native_host"]["status"] == "skipped"
+    with pytest.raises(build.BuildError, match="native_host = 'sometimes'"):
+        build.build_fmus(tmp_path, which=("plant",), native_host="sometimes")
