@@ -1,0 +1,1 @@
+"""Neural-network weights shipped with the controller (``.npz``, loaded with ``allow_pickle=False``)."""
