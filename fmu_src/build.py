@@ -55,7 +55,14 @@ from pathlib import Path
 import fmu_src
 import plant
 from fmu_src.model_description import complete_model_description
-from fmu_src.variables import CONTROLLER_VARIABLES, PLANT_VARIABLES, FmuVar, by_causality, defaults
+from fmu_src.variables import (
+    CONTROLLER_VARIABLES,
+    NN_WEIGHTS_RESOURCE,
+    PLANT_VARIABLES,
+    FmuVar,
+    by_causality,
+    defaults,
+)
 from plant.state import STATE_NAMES
 
 #: Archive names of the files the build adds to ``resources/``.
@@ -539,7 +546,14 @@ def _stage_sources(stage: Path) -> list[Path]:
     return copies
 
 
-def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path, native_host: str = "auto") -> Path:
+def _build_one(
+    spec: FmuSpec,
+    out_dir: Path,
+    project: list[Path],
+    tmp: Path,
+    native_host: str = "auto",
+    nn_weights: Path | None = None,
+) -> Path:
     """Build one FMU from the staged package copies ``project`` and move it into ``out_dir``."""
     from pythonfmu import FmuBuilder
     from pythonfmu import __version__ as pythonfmu_version
@@ -574,6 +588,11 @@ def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path, nat
             "built_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "native_host": native.record(),
         }
+        extra_nn = {}
+        if nn_weights is not None and spec.key == "controller":
+            data = Path(nn_weights).read_bytes()
+            extra_nn = {f"resources/{NN_WEIGHTS_RESOURCE}": data}
+            info["nn_weights"] = {"file": Path(nn_weights).name, "sha256": hashlib.sha256(data).hexdigest()}
         complete_model_description(
             built,
             spec.table,
@@ -586,6 +605,7 @@ def _build_one(spec: FmuSpec, out_dir: Path, project: list[Path], tmp: Path, nat
                 REQUIREMENTS: ("\n".join(RUNTIME_REQUIREMENTS) + "\n").encode("utf-8"),
                 PYTHON_ENV: json.dumps(env, indent=2).encode("utf-8"),
                 **native.files,
+                **extra_nn,
             },
         )
         _validate(built)
@@ -616,7 +636,11 @@ def _validate(fmu_path: Path) -> None:
 
 
 def build_fmus(
-    out_dir: Path, which: Sequence[str] = ("controller", "plant"), *, native_host: str = "auto"
+    out_dir: Path,
+    which: Sequence[str] = ("controller", "plant"),
+    *,
+    native_host: str = "auto",
+    nn_weights: Path | None = None,
 ) -> dict[str, Path]:
     """Build FMUs into ``out_dir``.
 
@@ -630,6 +654,10 @@ def build_fmus(
         it when a C compiler, the Python headers and a shared libpython are there and
         otherwise warns (:class:`NativeHostWarning`) and leaves pythonfmu's binary; ``require``
         raises :class:`BuildError` instead of warning; ``off`` leaves it out.
+    nn_weights : pathlib.Path, optional
+        Neural-network weights (``.npz``) for the controller's ``prediction_model`` 1 or 2,
+        written to ``resources/nn_weights.npz``; without them the controller uses the
+        project's shipped default weights. They are checked (layout, fields) first.
 
     Returns
     -------
@@ -646,11 +674,20 @@ def build_fmus(
     if native_host not in NATIVE_HOST_MODES:
         raise BuildError(f"native_host = {native_host!r}; choose from {list(NATIVE_HOST_MODES)}")
     check_sources(which)
+    if nn_weights is not None:
+        from fmu_src.nn import NnModel, NnWeightsError
+
+        if not Path(nn_weights).is_file():
+            raise BuildError(f"--nn {nn_weights}: no such file")
+        try:
+            NnModel.load(nn_weights)
+        except (NnWeightsError, OSError, ValueError) as e:
+            raise BuildError(f"--nn {nn_weights}: not usable weights: {e}") from None
     with tempfile.TemporaryDirectory(prefix="uav_fmu_build_") as tmp:
         stage = Path(tmp) / "src"
         stage.mkdir()
         project = _stage_sources(stage)
-        return {key: _build_one(SPECS[key], out_dir, project, Path(tmp), native_host) for key in which}
+        return {key: _build_one(SPECS[key], out_dir, project, Path(tmp), native_host, nn_weights) for key in which}
 
 
 # --- CLI ----------------------------------------------------------------------------------
@@ -688,6 +725,14 @@ def make_parser(prog: str = "build_fmu.py") -> argparse.ArgumentParser:
         "the build Python; 'auto' warns and skips it when no compiler, Python headers or shared libpython "
         "is found, 'require' fails the build instead, 'off' leaves it out (default: %(default)s)",
     )
+    p.add_argument(
+        "--nn",
+        metavar="WEIGHTS",
+        type=Path,
+        default=None,
+        help="neural-network weights (.npz from 'uavmpc train') to put into the controller FMU's resources "
+        "for prediction_model 1 or 2 (default: the shipped default weights); implies a rebuild of the controller",
+    )
     return p
 
 
@@ -720,13 +765,17 @@ def main(argv: Sequence[str] | None = None, prog: str = "build_fmu.py") -> int:
         return 1 if stale else 0
     try:
         check_sources(which)
-        todo = [k for k in which if args.force or fmu_is_stale(out / SPECS[k].fmu_name)]
+        todo = [
+            k
+            for k in which
+            if args.force or (args.nn is not None and k == "controller") or fmu_is_stale(out / SPECS[k].fmu_name)
+        ]
         for k in which:
             if k not in todo:
                 print(f"{out / SPECS[k].fmu_name}: up to date (use --force to rebuild)")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", NativeHostWarning)
-            built = build_fmus(out, todo, native_host=args.native_host)
+            built = build_fmus(out, todo, native_host=args.native_host, nn_weights=args.nn)
         for w in caught:
             if issubclass(w.category, NativeHostWarning):
                 print(f"{prog}: warning: {w.message}", file=sys.stderr)

@@ -34,6 +34,7 @@ import numpy as np
 from fmu_src.avoidance import keepout_rows, parse_obstacles, separation
 from fmu_src.discretize import zoh
 from fmu_src.guidance import GuidanceConfig, WaypointGuidance, wrap_angle
+from fmu_src.nn import NnModel
 from fmu_src.qp import LtvMpcQp
 from fmu_src.sdc import SdcModel, position_attitude_jacobian
 from fmu_src.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, MAX_WAYPOINTS, PLAN_POINTS, STATUS_CODES
@@ -134,7 +135,7 @@ class MpcController:
     Build it with :meth:`from_parameters` (FMU parameter names and values).
     """
 
-    def __init__(self, values: dict[str, float | int | bool]) -> None:
+    def __init__(self, values: dict[str, float | int | bool], nn: NnModel | None = None) -> None:
         self.values = dict(values)
         v = self.values
         try:
@@ -149,7 +150,10 @@ class MpcController:
         self.clearance = float(v["safety_distance"]) + float(v["safety_margin"])
         self.safety_distance = float(v["safety_distance"])
         self.band = float(v["right_of_way_band"])
-        self.model = SdcModel(self.airframe, drag=bool(v["model_drag"]))
+        self.nn = self._check_nn(int(v["prediction_model"]), nn)
+        # The residual network was trained on top of the SDC model without drag.
+        drag = bool(v["model_drag"]) if self.nn is None else False
+        self.model = SdcModel(self.airframe, drag=drag)
         self.speed_cmd = float(v["speed_cmd"])
         self.dist_gain = float(v["disturbance_gain"])
         n_wp = int(v["wp_count"])
@@ -217,6 +221,7 @@ class MpcController:
             nominal=self._discretise(
                 np.tile(self._trim_state(), (self.N, 1)),
                 np.broadcast_to(position_attitude_jacobian(self._trim_state()[None, :]), (self.N, 3, 3)),
+                np.tile(self.u_trim, (self.N, 1)),
             )[:2],
             keepout_slack_weight=(1.0, float(v["w_avoid_slack"])),
             settings={"max_iter": int(v["qp_max_iter"])},
@@ -232,10 +237,11 @@ class MpcController:
 
     # --- construction -----------------------------------------------------------------------
     @classmethod
-    def from_parameters(cls, values: dict[str, float | int | bool]) -> MpcController:
+    def from_parameters(cls, values: dict[str, float | int | bool], nn: NnModel | None = None) -> MpcController:
         """Validate FMU parameter values against the variable table and build the controller.
 
-        Missing names take the table's start value.
+        Missing names take the table's start value. ``nn`` is the network model, needed
+        when ``prediction_model`` is 1 (a ``"full"`` network) or 2 (a ``"residual"`` one).
 
         Raises
         ------
@@ -262,7 +268,28 @@ class MpcController:
                 raise ConfigError(f"{name} = {value!r}: must be an integer")
         if int(full["wp_count"]) > MAX_WAYPOINTS:
             raise ConfigError(f"wp_count = {full['wp_count']}: at most {MAX_WAYPOINTS} waypoints")
-        return cls(full)
+        return cls(full, nn)
+
+    #: Network kind each prediction model needs.
+    _NN_KIND = {1: "full", 2: "residual"}
+
+    def _check_nn(self, model: int, nn: NnModel | None) -> NnModel | None:
+        """The network for ``prediction_model``, checked against the airframe (ConfigError)."""
+        if model == 0:
+            return None
+        kind = self._NN_KIND[model]
+        if nn is None:
+            raise ConfigError(f"prediction_model = {model} needs neural-network weights ({kind!r} kind); none loaded")
+        if nn.kind != kind:
+            raise ConfigError(f"prediction_model = {model} needs a {kind!r} network; the weights hold {nn.kind!r}")
+        for name in ("mass", "J_xx", "J_yy", "J_zz", "g"):
+            a, b = getattr(nn.params, name), getattr(self.airframe, name)
+            if not math.isclose(a, b, rel_tol=1e-9):
+                raise ConfigError(
+                    f"{name} = {b!r}: the neural-network weights were trained for {name} = {a!r}; "
+                    "retrain them for this airframe (uavmpc train) or use prediction_model = 0"
+                )
+        return nn
 
     def _trim_state(self) -> np.ndarray:
         """Straight and level flight at the commanded speed, heading north, shape (12,)."""
@@ -271,12 +298,29 @@ class MpcController:
         return x
 
     def _trim(self, speed: float) -> np.ndarray:
-        """Level-flight input of the controller's model at ``speed``, N and N m."""
+        """Level-flight input of the controller's prediction model at ``speed``, N and N m."""
         u = self.u0.copy()
         if self.model.drag:
             p = self.airframe
             u[0] += 0.5 * p.rho * speed * speed * p.CdA_x
+        if self.nn is not None:
+            # Newton on the network's accelerations: the input that makes them vanish.
+            x = self._trim_state()[None, :]
+            for _ in range(4):
+                a = self._model_accel(x, u[None, :])[0]
+                _, J_u = self.nn.jacobians(x, u[None, :])
+                if self.nn.kind == "residual":
+                    J_u = J_u + self.model.B[[3, 4, 5, 9, 10, 11]][None, :, :]
+                u = u - np.linalg.lstsq(J_u[0], a, rcond=None)[0]
         return u
+
+    def _model_accel(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``[v_b', omega_b']`` of the prediction model at states (K, 12) and total inputs (K, 6)."""
+        a = self.nn.predict_accel(x, u)
+        if self.nn.kind == "residual":
+            xd = np.einsum("kij,kj->ki", self.model.A(x), x) + (u - self.u0) @ self.model.B.T
+            a = a + xd[:, [3, 4, 5, 9, 10, 11]]
+        return a
 
     def reset_state(self) -> None:
         """Forget the plan, the estimator and the mission progress (fresh instance)."""
@@ -380,11 +424,16 @@ class MpcController:
                 plan = warm_X
             t_m = time.perf_counter()
             J_plan = position_attitude_jacobian(plan)  # (N+1, 3, 3): coupling and track directions
+            u_plan = self.u0 + (
+                np.tile(self.u_trim - self.u0, (self.N, 1)) if warm_U is None else warm_U * self.u_scale
+            )
             if self.mode == 1:
-                Ad, Bd, e_aff = self._discretise(plan[:-1], J_plan[:-1])
+                Ad, Bd, e_aff = self._discretise(plan[:-1], J_plan[:-1], u_plan)
             else:
                 lin = np.tile(x0, (self.N, 1))
-                Ad, Bd, e_aff = self._discretise(lin, np.broadcast_to(J_plan[0], (self.N, 3, 3)))
+                Ad, Bd, e_aff = self._discretise(
+                    lin, np.broadcast_to(J_plan[0], (self.N, 3, 3)), np.tile(u_plan[0], (self.N, 1))
+                )
             model_time += time.perf_counter() - t_m
             e = np.einsum("kij,j->ki", Bd, self.d_hat / self.u_scale) + e_aff
             if self.avoid and obs.count:
@@ -439,21 +488,40 @@ class MpcController:
         return out
 
     # --- helpers ----------------------------------------------------------------------------
-    def _discretise(self, lin: np.ndarray, Jp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """ZOH of the SDC model along ``lin`` (N, 12): ``Ad``, ``Bd`` (scaled inputs), affine term.
+    def _discretise(
+        self, lin: np.ndarray, Jp: np.ndarray, u_lin: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ZOH of the prediction model along ``lin`` (N, 12): ``Ad``, ``Bd`` (scaled inputs), affine term.
 
         ``Jp`` (N, 3, 3) is :func:`fmu_src.sdc.position_attitude_jacobian` at ``lin``, used
-        when ``attitude_coupling`` is on.
+        when ``attitude_coupling`` is on. With a neural network, ``u_lin`` (N, 6) are the
+        total inputs of the plan there: the network is linearised at ``(lin, u_lin)`` with
+        its own back-propagated Jacobians and the rows of ``v_b'`` and ``omega_b'`` become
+        (full) or gain (residual) that linearisation; the kinematic rows stay the SDC blocks.
         """
         A = self.model.A(lin)
-        if not self.coupling:
+        if not self.coupling and self.nn is None:
             Ad, Bd = zoh(A, self.B_scaled, self.dt, self._zoh_x_scale, self._zoh_u_scale[:N_U])
             return Ad, Bd, np.zeros((self.N, N_X))
-        A[:, 0:3, 6:9] = Jp
         # Affine column so that the model stays exact on the linearisation trajectory.
         B = np.zeros((self.N, N_X, N_U + 1))
         B[:, :, :N_U] = self.B_scaled
-        B[:, 0:3, N_U] = -np.einsum("kij,kj->ki", Jp, lin[:, EUL])
+        if self.coupling:
+            A[:, 0:3, 6:9] = Jp
+            B[:, 0:3, N_U] = -np.einsum("kij,kj->ki", Jp, lin[:, EUL])
+        if self.nn is not None:
+            rows = [3, 4, 5, 9, 10, 11]
+            a = self.nn.predict_accel(lin, u_lin)
+            J_x, J_u = self.nn.jacobians(lin, u_lin)
+            c = a - np.einsum("kij,kj->ki", J_x, lin) - np.einsum("kij,kj->ki", J_u, u_lin - self.u0)
+            if self.nn.kind == "full":
+                A[:, rows, :] = J_x
+                B[:, rows, :N_U] = J_u * self.u_scale
+                B[:, rows, N_U] = c
+            else:
+                A[:, rows, :] += J_x
+                B[:, rows, :N_U] += J_u * self.u_scale
+                B[:, rows, N_U] += c
         Ad, Bd = zoh(A, B, self.dt, self._zoh_x_scale, self._zoh_u_scale)
         return Ad, Bd[:, :, :N_U], Bd[:, :, N_U]
 

@@ -31,6 +31,7 @@ Errors
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -39,7 +40,15 @@ from pythonfmu.enums import Fmi2Status
 
 from fmu_src.controller import ConfigError, MpcController
 from fmu_src.model_description import register_table
-from fmu_src.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, PLAN_POINTS, FmuVar, by_causality
+from fmu_src.nn import NnModel, NnWeightsError, load_default
+from fmu_src.variables import (
+    CONTROLLER_VARIABLES,
+    MAX_OBSTACLES,
+    NN_WEIGHTS_RESOURCE,
+    PLAN_POINTS,
+    FmuVar,
+    by_causality,
+)
 from plant.state import INPUT_NAMES, STATE_NAMES
 
 #: Output variable -> attribute of the controller's step result (the six commands come from ``u``).
@@ -86,6 +95,7 @@ class UavMpcController(Fmi2Slave):
         if expected != {v.name for v in self._OUTPUTS} or not set(self._OBS_INPUTS) <= names:
             raise RuntimeError("controller outputs of the variable table do not match the adapter")
         self._ctrl: MpcController | None = None
+        self._nn: NnModel | None = None
         self._t_start = 0.0
         self._k_next = 0  # index of the next sample time t_start + k Ts
         self._applied: dict[str, Any] = {}  # tunable values the controller was built with
@@ -111,8 +121,9 @@ class UavMpcController(Fmi2Slave):
             A parameter is invalid (logged first with fmi2Error status).
         """
         try:
-            self._ctrl = MpcController.from_parameters(self._parameters())
-        except ConfigError as e:
+            self._nn = self._load_nn()
+            self._ctrl = MpcController.from_parameters(self._parameters(), self._nn)
+        except (ConfigError, NnWeightsError) as e:
             self.log(f"{self.instance_name}: invalid parameter: {e}", Fmi2Status.error)
             raise
         except Exception as e:
@@ -121,6 +132,14 @@ class UavMpcController(Fmi2Slave):
         self._applied = {n: self._values[n] for n in self._TUNABLE}
         self._k_next = 0
         self._publish(self._ctrl.trim_output())
+
+    def _load_nn(self) -> NnModel | None:
+        """The network of ``prediction_model`` 1 or 2: ``resources/nn_weights.npz`` if the build
+        put one there (``build_fmu.py --nn``), else the project's shipped default weights."""
+        if int(self._values["prediction_model"]) == 0:
+            return None
+        own = Path(self.resources or ".") / NN_WEIGHTS_RESOURCE
+        return NnModel.load(own) if own.is_file() else load_default()
 
     @property
     def _period(self) -> float:
@@ -199,7 +218,7 @@ class UavMpcController(Fmi2Slave):
         if not changed:
             return
         try:
-            new = MpcController.from_parameters(self._parameters())
+            new = MpcController.from_parameters(self._parameters(), self._nn)
         except ConfigError as e:
             old = ", ".join(f"{n} = {self._applied[n]!r}" for n in changed)
             self.log(f"rejected new value(s) of {changed}: {e}; keeping {old}", Fmi2Status.warning)

@@ -18,6 +18,9 @@ MAX_WAYPOINTS = 16
 MAX_OBSTACLES = 8
 #: Number of points of the predicted plan published as outputs (for animations).
 PLAN_POINTS = 12
+#: File in the controller FMU's ``resources/`` that ``build_fmu.py --nn`` writes and the
+#: controller reads for ``prediction_model`` 1 and 2.
+NN_WEIGHTS_RESOURCE = "nn_weights.npz"
 #: Kind codes of an obstacle slot.
 OBSTACLE_KINDS = {0: "sphere (or moving intruder)", 1: "vertical cylinder (infinite height)"}
 
@@ -137,6 +140,18 @@ CONTROLLER_TUNING: list[FmuVar] = [
         "Integer",
         0,
         1,
+    ),
+    FmuVar(
+        "prediction_model",
+        "parameter",
+        "fixed",
+        "",
+        "prediction model of the MPC: 0 SDC model; 1 neural network (full accelerations, exact kinematics); "
+        "2 SDC model without drag plus neural-network residual. 1 and 2 need NN weights in the FMU resources",
+        0,
+        "Integer",
+        0,
+        2,
     ),
     FmuVar(
         "attitude_coupling",
