@@ -7,7 +7,8 @@ master and the tests find inputs, outputs and parameters here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import math
+from dataclasses import dataclass, fields, replace
 
 from plant.params import AirframeParams
 from plant.state import INPUTS, STATES
@@ -56,33 +57,67 @@ class FmuVar:
     max: float | None = None
 
 
+#: Ranges of the airframe parameters (beyond them the numbers describe no aircraft).
+_AIRFRAME_RANGES = {
+    "mass": (1e-3, 1e6),
+    "J_xx": (1e-6, 1e8),
+    "J_yy": (1e-6, 1e8),
+    "J_zz": (1e-6, 1e8),
+    "g": (1e-3, 100.0),
+    "rho": (0.0, 10.0),
+    "CdA_x": (0.0, 1e3),
+    "CdA_y": (0.0, 1e3),
+    "CdA_z": (0.0, 1e3),
+    "F_x_min": (-1e7, 1e7),
+    "F_x_max": (-1e7, 1e7),
+    "F_y_max": (1e-6, 1e7),
+    "F_z_min": (-1e8, 1e7),
+    "F_z_max": (-1e7, 1e8),
+    "M_x_max": (1e-6, 1e8),
+    "M_y_max": (1e-6, 1e8),
+    "M_z_max": (1e-6, 1e8),
+    "v_cruise": (1e-3, 1e3),
+}
+#: Range of weights and penalties without a natural upper bound.
+_WEIGHT_MAX = 1e9
+
+
 def _airframe_parameters(prefix: str) -> list[FmuVar]:
     """Airframe parameters, one per field of :class:`AirframeParams` (same defaults)."""
     out = []
     for f in fields(AirframeParams):
-        lo = None
-        if f.name in ("mass", "J_xx", "J_yy", "J_zz", "g", "F_y_max", "M_x_max", "M_y_max", "M_z_max", "v_cruise"):
-            lo = 1e-6
-        elif f.name in ("rho", "CdA_x", "CdA_y", "CdA_z"):
-            lo = 0.0
+        lo, hi = _AIRFRAME_RANGES[f.name]
         out.append(
-            FmuVar(f"{prefix}{f.name}", "parameter", "fixed", f.metadata["unit"], f.metadata["doc"], f.default, min=lo)
+            FmuVar(
+                f"{prefix}{f.name}",
+                "parameter",
+                "fixed",
+                f.metadata["unit"],
+                f.metadata["doc"],
+                f.default,
+                min=lo,
+                max=hi,
+            )
         )
     return out
 
 
 def _state_vars(causality: str, variability: str) -> list[FmuVar]:
-    return [FmuVar(s.name, causality, variability, s.unit, s.description, 0.0) for s in STATES]
+    return [FmuVar(s.name, causality, variability, s.unit, s.description, 0.0, min=s.min, max=s.max) for s in STATES]
 
 
 def _input_vars(causality: str, variability: str, prefix: str = "") -> list[FmuVar]:
-    return [FmuVar(prefix + s.name, causality, variability, s.unit, s.description, 0.0) for s in INPUTS]
+    return [
+        FmuVar(prefix + s.name, causality, variability, s.unit, s.description, 0.0, min=s.min, max=s.max)
+        for s in INPUTS
+    ]
 
 
 # --- plant FMU ----------------------------------------------------------------------------
 
 PLANT_INITIAL_STATE = [
-    FmuVar(f"{s.name}_0", "parameter", "fixed", s.unit, f"initial {s.description}", 0.0) for s in STATES
+    FmuVar(f"{s.name}_0", "parameter", "fixed", s.unit, f"initial {s.description}", 0.0, min=s.min, max=s.max)
+    for s in STATES
 ]
 
 PLANT_VARIABLES: tuple[FmuVar, ...] = tuple(
@@ -398,6 +433,35 @@ CONTROLLER_VARIABLES: tuple[FmuVar, ...] = tuple(
     + OBSTACLE_INPUTS
     + CONTROLLER_OUTPUTS
 )
+
+
+#: Range given to a parameter or input whose table entry leaves a side open, by unit.
+#: Weights and penalties (unit "") are non-negative.
+_DEFAULT_RANGE = {
+    "m": (-1e7, 1e7),
+    "m/s": (-1e4, 1e4),
+    "rad": (-2 * math.pi, 2 * math.pi),
+    "rad/s": (-100.0, 100.0),
+    "N": (-1e8, 1e8),
+    "N.m": (-1e8, 1e8),
+    "s": (0.0, 1e6),
+    "": (0.0, _WEIGHT_MAX),
+}
+
+
+def _with_ranges(table: tuple[FmuVar, ...]) -> tuple[FmuVar, ...]:
+    """Every Real or Integer parameter and input with both ``min`` and ``max`` (FMI ranges)."""
+    out = []
+    for v in table:
+        if v.causality in ("parameter", "input") and v.type != "Boolean" and (v.min is None or v.max is None):
+            lo, hi = _DEFAULT_RANGE[v.unit]
+            v = replace(v, min=lo if v.min is None else v.min, max=hi if v.max is None else v.max)
+        out.append(v)
+    return tuple(out)
+
+
+CONTROLLER_VARIABLES = _with_ranges(CONTROLLER_VARIABLES)
+PLANT_VARIABLES = _with_ranges(PLANT_VARIABLES)
 
 
 def by_causality(table: tuple[FmuVar, ...], causality: str) -> list[FmuVar]:

@@ -9,6 +9,7 @@ the names, units and index slices from here.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 #: Version of the state/input layout. Bump whenever the tables below change, so that
@@ -28,26 +29,30 @@ class Signal:
         SI unit symbol.
     description : str
         Human-readable meaning, with the frame.
+    min, max : float
+        Physically meaningful range (the FMU variables carry it).
     """
 
     name: str
     unit: str
     description: str
+    min: float = -1e7
+    max: float = 1e7
 
 
 STATES: tuple[Signal, ...] = (
     Signal("p_n_x", "m", "position north of the origin, NED"),
     Signal("p_n_y", "m", "position east of the origin, NED"),
     Signal("p_n_z", "m", "position down from the origin, NED (altitude = -p_n_z)"),
-    Signal("v_b_x", "m/s", "velocity w.r.t. ground, body x (forward), FRD"),
-    Signal("v_b_y", "m/s", "velocity w.r.t. ground, body y (right), FRD"),
-    Signal("v_b_z", "m/s", "velocity w.r.t. ground, body z (down), FRD"),
-    Signal("phi", "rad", "roll angle (Z-Y-X Euler)"),
-    Signal("theta", "rad", "pitch angle (Z-Y-X Euler)"),
-    Signal("psi", "rad", "yaw angle (heading, Z-Y-X Euler), wrapped to (-pi, pi]"),
-    Signal("omega_b_x", "rad/s", "roll rate p, body FRD"),
-    Signal("omega_b_y", "rad/s", "pitch rate q, body FRD"),
-    Signal("omega_b_z", "rad/s", "yaw rate r, body FRD"),
+    Signal("v_b_x", "m/s", "velocity w.r.t. ground, body x (forward), FRD", -1e3, 1e3),
+    Signal("v_b_y", "m/s", "velocity w.r.t. ground, body y (right), FRD", -1e3, 1e3),
+    Signal("v_b_z", "m/s", "velocity w.r.t. ground, body z (down), FRD", -1e3, 1e3),
+    Signal("phi", "rad", "roll angle (Z-Y-X Euler)", -math.pi, math.pi),
+    Signal("theta", "rad", "pitch angle (Z-Y-X Euler)", -math.pi / 2, math.pi / 2),
+    Signal("psi", "rad", "yaw angle (heading, Z-Y-X Euler); outputs wrapped to (-pi, pi]", -2 * math.pi, 2 * math.pi),
+    Signal("omega_b_x", "rad/s", "roll rate p, body FRD", -100.0, 100.0),
+    Signal("omega_b_y", "rad/s", "pitch rate q, body FRD", -100.0, 100.0),
+    Signal("omega_b_z", "rad/s", "yaw rate r, body FRD", -100.0, 100.0),
 )
 
 INPUTS: tuple[Signal, ...] = (

@@ -218,8 +218,8 @@ def test_bad_parameter_fails_initialisation_with_a_clear_log(fmus: dict[str, Pat
     """)
     r = _run_python(code)
     assert r.returncode == 0, r.stderr
-    assert "RESULT 4" in r.stdout  # fmi2Fatal
-    assert "LOG 3 parameter mass = -5.0 kg: outside the allowed range [1e-06, inf]" in r.stdout
+    assert "RESULT 3" in r.stdout  # fmi2Error (the native proxy maps pythonfmu's fatal after a logged error)
+    assert "LOG 3 parameter mass = -5.0 kg: outside the allowed range [0.001, 1e+06]" in r.stdout
 
 
 # --- adapters in process (no FMI) -----------------------------------------------------------

@@ -227,18 +227,43 @@ def test_non_finite_inputs_give_a_safe_command_a_status_and_a_warning(fmus):
 
 
 def test_out_of_range_parameter_fails_initialisation_with_a_message(fmus):
+    from fmu_src.build import read_build_info
+
+    if read_build_info(fmus["controller"])["native_host"]["status"] != "proxy":
+        pytest.skip("fmi2Error (not pythonfmu's fmi2Fatal) comes from the native-host proxy, skipped in this build")
     with pytest.raises(MasterError) as exc:
         FmuComponent(fmus["controller"], "bad", {**MISSION, "horizon_steps": 1}, CONTROLLER_VARIABLES)
     msg = str(exc.value)
-    assert "ExitInitializationMode" in msg
-    assert "horizon_steps" in msg and "[2, 200]" in msg
+    assert "ExitInitializationMode" in msg and "returned status 3 (error)" in msg, msg
+    assert "horizon_steps = 1" in msg and "[2, 200]" in msg, msg
+    # The constructor's close() freed the instance (status 3: fmi2FreeInstance is called) without
+    # crashing and released its name: a new instance under the same name initialises and steps.
+    again = FmuComponent(fmus["controller"], "bad", MISSION, CONTROLLER_VARIABLES)
+    try:
+        again.do_step(0.0, 0.1)
+        assert np.all(np.isfinite(again.get_outputs(0.1)))
+    finally:
+        again.close()
 
 
 def test_inconsistent_mission_fails_initialisation(fmus):
+    from fmu_src.build import read_build_info
+
+    if read_build_info(fmus["controller"])["native_host"]["status"] != "proxy":
+        pytest.skip("fmi2Error (not pythonfmu's fmi2Fatal) comes from the native-host proxy, skipped in this build")
     bad = {**MISSION, "wp01_n_x": 3000.0, "wp01_n_y": 0.0}  # waypoint 1 on top of waypoint 0
     with pytest.raises(MasterError) as exc:
         FmuComponent(fmus["controller"], "bad_mission", bad, CONTROLLER_VARIABLES)
-    assert "wp01" in str(exc.value)
+    msg = str(exc.value)
+    assert "ExitInitializationMode" in msg and "returned status 3 (error)" in msg, msg
+    assert "wp01" in msg, msg
+    # freed by the constructor's close(); the name is free again and the FMU still works
+    again = FmuComponent(fmus["controller"], "bad_mission", MISSION, CONTROLLER_VARIABLES)
+    try:
+        again.do_step(0.0, 0.1)
+        assert np.all(np.isfinite(again.get_outputs(0.1)))
+    finally:
+        again.close()
 
 
 @pytest.mark.parametrize("key", ["controller", "plant"])

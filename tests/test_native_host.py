@@ -31,10 +31,18 @@ from plant.state import INPUT_NAMES
 
 # The host loads every FMU given on the command line (keeping all instances alive at once),
 # steps them all, then prints the outputs. Arguments:
-#   host STEPS DT  fmu SO_PATH RESOURCE_URI GUID [rVR=VALUE | yVR | iVR]...  [fmu ...]...
-# rVR=VALUE sets a real before fmi2ExitInitializationMode; yVR / iVR print a real / integer
-# output after the last step as "OUT <fmu index> y|i <vr> <value>". It also reports whether
-# its SIGINT disposition is still its own ("SIGINT host") or was taken by the FMU.
+#   host STEPS DT  fmu SO_PATH RESOURCE_URI GUID [rVR=VALUE | nVR=VALUE | yVR | iVR | e | q | d]...  [fmu ...]...
+# rVR=VALUE / nVR=VALUE set a real / an integer before fmi2ExitInitializationMode; yVR / iVR
+# print a real / integer output after the last step as "OUT <fmu index> y|i <vr> <value>".
+# It also reports whether its SIGINT disposition is still its own ("SIGINT host") or was taken
+# by the FMU.
+# e: the initialisation of that FMU is expected to fail. The host prints
+# "EXIT <fmu index> status=N" for fmi2ExitInitializationMode; on fmi2Error it then tries
+# fmi2Reset and fmi2DoStep ("AFTER <fmu index> <call> status=N"), calls fmi2FreeInstance and
+# prints "FREED <fmu index>"; on fmi2Fatal it makes no further call on that instance, not even
+# fmi2FreeInstance (FMI 2.0). Either way the instance is left out of the steps.
+# q: instantiate with loggingOn = fmi2False (else fmi2True); d: then call fmi2SetDebugLogging
+# with loggingOn = fmi2True and the single category logStatusError.
 HOST_C = r"""
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
@@ -61,7 +69,9 @@ typedef fmi2Component (*Instantiate)(const char *, int, const char *, const char
                                      int, int);
 typedef fmi2Status (*Setup)(fmi2Component, int, double, double, int, double);
 typedef fmi2Status (*Mode)(fmi2Component);
+typedef fmi2Status (*SetDebugLogging)(fmi2Component, int, size_t, const char *const[]);
 typedef fmi2Status (*SetReal)(fmi2Component, const fmi2ValueReference *, size_t, const double *);
+typedef fmi2Status (*SetInteger)(fmi2Component, const fmi2ValueReference *, size_t, const int *);
 typedef fmi2Status (*GetReal)(fmi2Component, const fmi2ValueReference *, size_t, double *);
 typedef fmi2Status (*GetInteger)(fmi2Component, const fmi2ValueReference *, size_t, int *);
 typedef fmi2Status (*DoStep)(fmi2Component, double, double, int);
@@ -99,13 +109,14 @@ static void *sym(void *lib, const char *name)
         }                                                         \
     } while (0)
 
-#define MAX_FMUS 4
+#define MAX_FMUS 6
 
 typedef struct {
     void *lib;
     fmi2Component c;
     char **tokens;
     int ntokens;
+    int failed; /* its initialisation failed as expected: no steps, no outputs */
 } Fmu;
 
 int main(int argc, char **argv)
@@ -129,6 +140,7 @@ int main(int argc, char **argv)
         a += 4;
         f->tokens = &argv[a];
         f->ntokens = 0;
+        f->failed = 0;
         while (a < argc && strcmp(argv[a], "fmu") != 0) {
             ++a;
             ++f->ntokens;
@@ -142,33 +154,71 @@ int main(int argc, char **argv)
                ((GetStr)sym(f->lib, "fmi2GetTypesPlatform"))());
         char name[32];
         snprintf(name, sizeof name, "fmu%d", nfmu);
+        int logging_on = 1, categories = 0;
+        for (int t = 0; t < f->ntokens; ++t) {
+            if (strcmp(f->tokens[t], "q") == 0) logging_on = 0;
+            if (strcmp(f->tokens[t], "d") == 0) categories = 1;
+        }
         f->c = ((Instantiate)sym(f->lib, "fmi2Instantiate"))(name, 1 /* fmi2CoSimulation */, guid, uri, &callbacks,
-                                                              0, 1);
+                                                              0, logging_on);
         if (f->c == NULL) {
             printf("FAIL fmi2Instantiate returned NULL\n");
             return 3;
         }
+        if (categories) {
+            static const char *const only_errors[] = {"logStatusError"};
+            CHECK(((SetDebugLogging)sym(f->lib, "fmi2SetDebugLogging"))(f->c, 1, 1, only_errors),
+                  "fmi2SetDebugLogging");
+        }
         CHECK(((Setup)sym(f->lib, "fmi2SetupExperiment"))(f->c, 0, 0.0, 0.0, 0, 0.0), "fmi2SetupExperiment");
         CHECK(((Mode)sym(f->lib, "fmi2EnterInitializationMode"))(f->c), "fmi2EnterInitializationMode");
+        int expect_failure = 0;
         for (int t = 0; t < f->ntokens; ++t) {
             if (f->tokens[t][0] == 'r') {
                 fmi2ValueReference vr = (fmi2ValueReference)strtoul(f->tokens[t] + 1, NULL, 10);
                 double v = atof(strchr(f->tokens[t], '=') + 1);
                 CHECK(((SetReal)sym(f->lib, "fmi2SetReal"))(f->c, &vr, 1, &v), "fmi2SetReal");
+            } else if (f->tokens[t][0] == 'n') {
+                fmi2ValueReference vr = (fmi2ValueReference)strtoul(f->tokens[t] + 1, NULL, 10);
+                int v = atoi(strchr(f->tokens[t], '=') + 1);
+                CHECK(((SetInteger)sym(f->lib, "fmi2SetInteger"))(f->c, &vr, 1, &v), "fmi2SetInteger");
+            } else if (strcmp(f->tokens[t], "e") == 0) {
+                expect_failure = 1;
             }
         }
-        CHECK(((Mode)sym(f->lib, "fmi2ExitInitializationMode"))(f->c), "fmi2ExitInitializationMode");
+        if (expect_failure) {
+            fmi2Status s = ((Mode)sym(f->lib, "fmi2ExitInitializationMode"))(f->c);
+            printf("EXIT %d status=%d\n", nfmu, s);
+            fflush(stdout);
+            if (s == 3) { /* fmi2Error: fmi2Reset or fmi2FreeInstance are allowed */
+                printf("AFTER %d fmi2Reset status=%d\n", nfmu, ((Mode)sym(f->lib, "fmi2Reset"))(f->c));
+                printf("AFTER %d fmi2DoStep status=%d\n", nfmu,
+                       ((DoStep)sym(f->lib, "fmi2DoStep"))(f->c, 0.0, dt, 1));
+                fflush(stdout);
+                ((FreeInstance)sym(f->lib, "fmi2FreeInstance"))(f->c);
+                printf("FREED %d\n", nfmu);
+                fflush(stdout);
+            } else if (s < 3) {
+                printf("FAIL fmi2ExitInitializationMode was expected to fail\n");
+                return 3;
+            }
+            f->failed = 1;
+        } else {
+            CHECK(((Mode)sym(f->lib, "fmi2ExitInitializationMode"))(f->c), "fmi2ExitInitializationMode");
+        }
         ++nfmu;
     }
     for (int k = 0; k < steps; ++k)
         for (int i = 0; i < nfmu; ++i)
-            CHECK(((DoStep)sym(fmus[i].lib, "fmi2DoStep"))(fmus[i].c, k * dt, dt, 1), "fmi2DoStep");
+            if (!fmus[i].failed)
+                CHECK(((DoStep)sym(fmus[i].lib, "fmi2DoStep"))(fmus[i].c, k * dt, dt, 1), "fmi2DoStep");
     printf("STEPPED %d\n", steps);
     struct sigaction sigint;
     sigaction(SIGINT, NULL, &sigint);
     printf("SIGINT %s\n", sigint.sa_handler == SIG_DFL ? "host" : "taken");
     for (int i = 0; i < nfmu; ++i) {
         Fmu *f = &fmus[i];
+        if (f->failed) continue;
         for (int t = 0; t < f->ntokens; ++t) {
             char kind = f->tokens[t][0];
             fmi2ValueReference vr = (fmi2ValueReference)strtoul(f->tokens[t] + 1, NULL, 10);
@@ -184,6 +234,7 @@ int main(int argc, char **argv)
         }
     }
     for (int i = 0; i < nfmu; ++i) {
+        if (fmus[i].failed) continue;
         CHECK(((Mode)sym(fmus[i].lib, "fmi2Terminate"))(fmus[i].c), "fmi2Terminate");
         ((FreeInstance)sym(fmus[i].lib, "fmi2FreeInstance"))(fmus[i].c);
     }
@@ -240,8 +291,8 @@ def _fmu_args(fmu: Path, where: Path) -> tuple[list[str], dict[str, int], dict]:
     return args, {v.name: v.valueReference for v in md.modelVariables}, {v.name: v.start for v in md.modelVariables}
 
 
-def _run(host: Path, args: list[str], cwd: Path) -> dict[tuple[int, str, int], float]:
-    """Run the host in an empty environment; the printed outputs by (fmu index, kind, vr)."""
+def _run_host(host: Path, args: list[str], cwd: Path) -> tuple[dict[tuple[int, str, int], float], str]:
+    """Run the host in an empty environment; the printed outputs by (fmu index, kind, vr), and stdout."""
     r = subprocess.run(
         [str(host), str(STEPS), str(DT), *args], env={}, cwd=cwd, capture_output=True, text=True, timeout=180
     )
@@ -254,7 +305,18 @@ def _run(host: Path, args: list[str], cwd: Path) -> dict[tuple[int, str, int], f
         if line.startswith("OUT "):
             _, i, kind, vr, value = line.split()
             out[(int(i), kind, int(vr))] = float(value)
-    return out
+    return out, r.stdout
+
+
+def _run(host: Path, args: list[str], cwd: Path) -> dict[tuple[int, str, int], float]:
+    """Run the host in an empty environment; the printed outputs by (fmu index, kind, vr)."""
+    return _run_host(host, args, cwd)[0]
+
+
+def _log(stdout: str, fmu_index: int) -> list[tuple[int, str]]:
+    """(status, text) of every message the host's logger printed for instance ``fmu<fmu_index>``."""
+    prefix = f"LOG [fmu{fmu_index}] status="
+    return [(int(line[len(prefix)]), line) for line in stdout.splitlines() if line.startswith(prefix)]
 
 
 def test_controller_steps_in_a_c_host_with_an_empty_environment(
@@ -296,6 +358,210 @@ def test_controller_and_plant_together_in_one_c_host(fmus: dict[str, Path], host
     x, airspeed = out[(1, "y", pvr["p_n_x"])], out[(1, "y", pvr["airspeed"])]
     assert 100.0 < x < STEPS * DT * 75.0 + 1e-6  # no thrust: drag slows it down a little
     assert 40.0 < airspeed <= 75.0 + 1e-9
+
+
+def test_bad_parameter_fails_initialisation_with_fmi2error_in_a_c_host(
+    fmus: dict[str, Path], host: Path, tmp_path: Path
+) -> None:
+    # horizon_steps = 1 is outside [2, 200]: fmi2ExitInitializationMode returns fmi2Error (3),
+    # the logger names the variable, the value and the range, the instance can be freed, and
+    # a second instance of the same FMU in the same process initialises and steps normally.
+    fmu = fmus["controller"]
+    _native_or_skip(fmu)
+    args, vr, _ = _fmu_args(fmu, tmp_path / "ctrl")
+    bad = [*args, f"n{vr['horizon_steps']}=1", "e"]
+    good = [*args, f"r{vr['v_b_x']}=75", f"r{vr['p_n_z']}=-1000", f"i{vr['status']}", f"y{vr['F_b_z']}"]
+    out, stdout = _run_host(host, bad + good, tmp_path)
+
+    assert "EXIT 0 status=3" in stdout, stdout
+    log = _log(stdout, 0)
+    named = [text for status, text in log if status == 3 and "horizon_steps = 1" in text and "[2, 200]" in text]
+    assert named, stdout
+    assert all(status < 4 for status, _ in log), stdout  # no fmi2Fatal message either
+    # only fmi2FreeInstance is left: the others return fmi2Error and say why
+    assert "AFTER 0 fmi2Reset status=3" in stdout and "AFTER 0 fmi2DoStep status=3" in stdout, stdout
+    assert any("fmi2Reset is not possible" in text for _, text in log), stdout
+    assert any("fmi2DoStep refused: the initialisation of this instance failed" in text for _, text in log), stdout
+    assert "FREED 0" in stdout, stdout
+    # the second instance
+    assert out[(1, "i", vr["status"])] in (0, 1)
+    assert math.isfinite(out[(1, "y", vr["F_b_z"])])
+
+
+PROBE_SLAVE = """
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer
+from pythonfmu.enums import Fmi2Status
+
+
+class ProxyProbe(Fmi2Slave):
+    \"\"\"mode 0: initialises; 1: logs an fmi2Error message and raises; 2: raises without a message.\"\"\"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.mode = 0
+        self.steps = 0
+        self.register_variable(
+            Integer("mode", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed, start=0)
+        )
+        self.register_variable(Integer("steps", causality=Fmi2Causality.output, variability=Fmi2Variability.discrete))
+
+    def exit_initialization_mode(self):
+        self.log("probe: exit_initialization_mode", Fmi2Status.ok)
+        if self.mode == 1:
+            self.log("parameter mode = 1: outside the allowed range [0, 0]", Fmi2Status.error)
+            raise ValueError("mode = 1")
+        if self.mode == 2:
+            raise RuntimeError("an unexpected failure")
+
+    def do_step(self, current_time, step_size):
+        self.steps += 1
+        return True
+"""
+
+
+def _probe_fmu(where: Path) -> Path:
+    """A one-class pythonfmu FMU (:data:`PROBE_SLAVE`) with the native-host proxy in front."""
+    where.mkdir()
+    (where / "proxy_probe.py").write_text(PROBE_SLAVE, encoding="utf-8")
+    code = "import sys; from pythonfmu import FmuBuilder; FmuBuilder.build_FMU(sys.argv[1], dest=sys.argv[2])"
+    r = subprocess.run(
+        [sys.executable, "-c", code, str(where / "proxy_probe.py"), str(where)],
+        cwd=where,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    built = where / "ProxyProbe.fmu"
+    native = build.native_host_step(built, "ProxyProbe", build.python_environment())
+    assert native.status == "proxy", native.reason
+    fmu = where / "ProxyProbeProxy.fmu"
+    with zipfile.ZipFile(built) as src, zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as dst:
+        for name in src.namelist():
+            if name not in native.files:
+                dst.writestr(name, src.read(name))
+        for name, data in native.files.items():
+            dst.writestr(name, data)
+    return fmu
+
+
+def test_only_a_logged_error_turns_a_fatal_initialisation_into_fmi2error(host: Path, tmp_path: Path) -> None:
+    # An exception after an fmi2Error message: fmi2Error, and the instance can be freed, with
+    # debug logging on or off. An exception without one (a genuine fatal) stays fmi2Fatal; the
+    # host then makes no further call on that instance. Healthy instances of the same FMU step
+    # in the same process, and the host's logging settings still filter the other messages.
+    fmu = _probe_fmu(tmp_path / "probe")
+    args, vr, _ = _fmu_args(fmu, tmp_path / "unzipped")
+    mode = f"n{vr['mode']}"
+    _, stdout = _run_host(
+        host,
+        [*args, f"{mode}=1", "e"]  # 0: an error, then the exception
+        + [*args, f"{mode}=1", "e", "q"]  # 1: the same with loggingOn = fmi2False
+        + [*args, f"{mode}=2", "e"]  # 2: the exception alone
+        + [*args, f"i{vr['steps']}"]  # 3: healthy
+        + [*args, "q"]  # 4: healthy, loggingOn = fmi2False
+        + [*args, "d"],  # 5: healthy, only the category logStatusError
+        tmp_path,
+    )
+    log = {i: _log(stdout, i) for i in range(6)}
+    for i in (0, 1):
+        assert f"EXIT {i} status=3" in stdout and f"FREED {i}" in stdout, stdout
+        assert any(s == 3 and "mode = 1: outside the allowed range [0, 0]" in t for s, t in log[i]), stdout
+        assert all(s < 4 for s, _ in log[i]), stdout
+    assert "EXIT 2 status=4" in stdout and "FREED 2" not in stdout, stdout
+    assert any(s == 4 for s, _ in log[2]), stdout  # pythonfmu's report of the exception
+    assert f"OUT 3 i {vr['steps']} {STEPS}" in stdout, stdout
+    # the fmi2OK message of exit_initialization_mode only where debug logging asks for it
+    info = {i for i in range(6) if any("probe: exit_initialization_mode" in t for _, t in log[i])}
+    assert info == {0, 2, 3}, stdout
+    assert log[4] == [] and log[5] == [], stdout
+
+
+FMPY_FAILED_INIT = """
+import ctypes
+import math
+import sys
+
+import fmpy
+from fmpy import read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+from fmpy.logging import addLoggerProxy
+
+path = sys.argv[1]
+md = read_model_description(path)
+vr = {v.name: v.valueReference for v in md.modelVariables}
+unzip = fmpy.extract(path)
+
+
+def logger(env, instance, status, category, message):
+    print("LOG", instance.decode(), status, message.decode().replace("\\n", " "), flush=True)
+
+
+cb = fmi2CallbackFunctions()
+cb.logger = fmi2CallbackLoggerTYPE(logger)
+cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+addLoggerProxy(ctypes.byref(cb))
+
+
+def slave(name, logging_on=True):
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName=name)
+    s.instantiate(callbacks=cb, loggingOn=logging_on)
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    return s
+
+
+bad = slave("bad", logging_on=False)  # pythonfmu alone would then not even log the error
+bad.setInteger([vr["horizon_steps"]], [1])
+try:
+    bad.exitInitializationMode()
+    print("RESULT ok")
+except FMICallException as e:
+    print("RESULT", e.status, flush=True)
+for what, call in (("reset", bad.reset), ("doStep", lambda: bad.doStep(0.0, 0.1))):
+    try:
+        call()
+        print("AFTER", what, "ok", flush=True)
+    except FMICallException as e:
+        print("AFTER", what, e.status, flush=True)
+bad.freeInstance()
+print("FREED", flush=True)
+
+good = slave("good")
+good.setReal([vr["v_b_x"], vr["p_n_z"]], [75.0, -1000.0])
+good.exitInitializationMode()
+for k in range(5):
+    good.doStep(currentCommunicationPoint=0.1 * k, communicationStepSize=0.1)
+f_z = good.getReal([vr["F_b_z"]])[0]
+print("GOOD", good.getInteger([vr["status"]])[0], f_z, math.isfinite(f_z), flush=True)
+good.terminate()
+good.freeInstance()
+print("DONE", flush=True)
+"""
+
+
+def test_bad_parameter_gives_fmi2error_in_fmpy_and_the_instance_can_be_freed(fmus: dict[str, Path]) -> None:
+    # Through fmpy's FMU2Slave directly, in a subprocess: before the proxy handled it,
+    # fmi2FreeInstance after the failed initialisation could crash the process.
+    fmu = fmus["controller"]
+    _native_or_skip(fmu)
+    r = subprocess.run([sys.executable, "-c", FMPY_FAILED_INIT, str(fmu)], capture_output=True, text=True, timeout=180)
+    report = f"exit {r.returncode}\n--- stdout\n{r.stdout}\n--- stderr\n{r.stderr}"
+    assert r.returncode == 0, report
+    lines = r.stdout.splitlines()
+    assert "RESULT 3" in lines, report
+    assert any(
+        line.startswith("LOG bad 3 ") and "horizon_steps = 1" in line and "[2, 200]" in line for line in lines
+    ), report
+    assert not [line for line in lines if line.startswith("LOG bad 4 ")], report
+    assert "AFTER reset 3" in lines and "AFTER doStep 3" in lines, report
+    assert "FREED" in lines and lines[-1] == "DONE", report
+    good = next(line.split() for line in lines if line.startswith("GOOD "))
+    assert good[1] in ("0", "1") and good[3] == "True", report
 
 
 def test_fmu_records_its_python_and_requirements(fmus: dict[str, Path]) -> None:

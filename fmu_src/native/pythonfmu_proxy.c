@@ -11,8 +11,9 @@
  * pythonfmu binary to <model>.pythonfmu.so next to it. The proxy exports the same FMI 2.0
  * functions. On the first fmi2Instantiate it
  *
- *   1. leaves everything alone if Python is already in the process (a Python host, or a
- *      second FMU of the same kind): the pythonfmu binary behaves exactly as before;
+ *   1. starts nothing if Python is already in the process (a Python host, or a second FMU
+ *      of the same kind): the calls go to the pythonfmu binary as they are (apart from the
+ *      failed initialisation below);
  *   2. otherwise loads the shared libpython of the interpreter that built the FMU with
  *      RTLD_GLOBAL (so that extension modules such as numpy find the Python symbols) and
  *      initialises it as if that interpreter (a virtual environment's python is fine) had
@@ -24,7 +25,42 @@
  *      The site-packages folders recorded at build time are added to sys.path when missing;
  *   3. loads <model>.pythonfmu.so and forwards every call to it.
  *
- * A failure is reported through the logger of fmi2Instantiate (which then returns NULL).
+ * Failed initialisation. pythonfmu turns every Python exception into fmi2Fatal; our adapters
+ * reject a bad parameter or an inconsistent mission by logging an fmi2Error message (variable,
+ * value, allowed range) and raising from exit_initialization_mode. So that the host sees
+ * fmi2Error, as FMI 2.0 intends for invalid parameters, each instance is a small ProxyInstance
+ * record (the fmi2Component the host sees) wrapping pythonfmu's instance, and pythonfmu gets a
+ * copy of the host's callbacks in which the logger (and stepFinished, if any) is the proxy's:
+ * it formats the variadic message with vsnprintf and forwards it as "%s" to the host's logger
+ * with the host's componentEnvironment, instance name, status and category unchanged. While
+ * fmi2SetupExperiment, fmi2EnterInitializationMode or fmi2ExitInitializationMode runs, the
+ * proxy notes whether an fmi2Error message was logged. If so and the call returns fmi2Fatal,
+ *
+ *   - the call returns fmi2Error instead, and pythonfmu's follow-up report of the exception
+ *     ("Fatal py exception encountered: ...", logged with fmi2Fatal status) is forwarded with
+ *     fmi2Error status;
+ *   - the instance is marked "failed initialisation": every later call except
+ *     fmi2FreeInstance returns fmi2Error with a logged message saying so, without reaching
+ *     pythonfmu (fmi2Reset included: FMI 2.0 allows it after fmi2Error, but pythonfmu has
+ *     already released the instance's Python objects, so a reset is refused with a message
+ *     and the host has to free the instance and instantiate a new one);
+ *   - fmi2FreeInstance does not call pythonfmu, whose fmi2FreeInstance crashes the process
+ *     after that fatal (it releases those Python objects a second time). The pythonfmu
+ *     instance and its ProxyInstance record are leaked on purpose (about 30 KiB per failed
+ *     initialisation, measured: less than pythonfmu 0.7 itself keeps for every instantiation),
+ *     and other instances in the process keep working.
+ *
+ * A genuine fatal (no fmi2Error message logged first in that call) stays fmi2Fatal and the
+ * instance is forwarded as before (after fmi2Fatal FMI 2.0 allows no further call).
+ *
+ * Logging. pythonfmu drops every message, fmi2Error ones included, unless debug logging is on
+ * (loggingOn of fmi2Instantiate, fmi2SetDebugLogging). So that the proxy sees the error (and
+ * the host gets it) whatever the host chose, pythonfmu always runs with debug logging on and
+ * all categories, and the proxy applies the host's settings with pythonfmu's rule (loggingOn,
+ * and the category in the list, if one was given), except that fmi2Error and fmi2Fatal
+ * messages always reach the host's logger: FMI 2.0's loggingOn is about debug messages.
+ *
+ * A load failure is reported through the logger of fmi2Instantiate (which then returns NULL).
  * Python is never finalised (numpy cannot be imported again after Py_Finalize), as with pythonfmu itself
  * when it did not start the interpreter.
  *
@@ -67,6 +103,8 @@ typedef int fmi2Boolean;
 typedef char fmi2Char;
 typedef const fmi2Char *fmi2String;
 typedef char fmi2Byte;
+#define fmi2True 1
+#define fmi2False 0
 
 typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
 typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
@@ -88,8 +126,11 @@ typedef struct {
 /* --- the forwarded functions: return type, name, parameters, arguments ---------------- */
 
 #define VR const fmi2ValueReference
+/* fmi2SetDebugLogging is forwarded by a function of its own (see "Logging" above). */
+#define PROXY_SPECIAL_FUNCTIONS(X)                                                                                  \
+    X(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]), (c, on, n, cat))
+/* Forwarded as they are. */
 #define PROXY_STATUS_FUNCTIONS(X)                                                                                   \
-    X(fmi2SetDebugLogging, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cat[]), (c, on, n, cat))    \
     X(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd, fmi2Real t1), \
       (c, td, tol, t0, sd, t1))                                                                                     \
     X(fmi2EnterInitializationMode, (fmi2Component c), (c))                                                          \
@@ -131,6 +172,7 @@ static struct {
     fmi2Component (*fmi2Instantiate)(fmi2String, fmi2Type, fmi2String, fmi2String, const fmi2CallbackFunctions *,
                                      fmi2Boolean, fmi2Boolean);
     void (*fmi2FreeInstance)(fmi2Component);
+    PROXY_SPECIAL_FUNCTIONS(DECLARE_POINTER)
     PROXY_STATUS_FUNCTIONS(DECLARE_POINTER)
 } backend;
 
@@ -288,6 +330,7 @@ static int load(char *err, size_t err_size)
     if (handle == NULL) FAIL("cannot load the pythonfmu binary %s: %s", path, dlerror());
     RESOLVE(fmi2Instantiate, , )
     RESOLVE(fmi2FreeInstance, , )
+    PROXY_SPECIAL_FUNCTIONS(RESOLVE)
     PROXY_STATUS_FUNCTIONS(RESOLVE)
     return 1;
 }
@@ -299,6 +342,145 @@ static int loaded(void)
     int ok = load_state == 1;
     pthread_mutex_unlock(&load_lock);
     return ok;
+}
+
+/* --- instances ---------------------------------------------------------------------------- */
+
+#define PROXY_MAGIC 0x50464d55u /* "PFMU": a ProxyInstance that has not been freed */
+
+/* Which forwarded call an instance is in (CALL_fmi2DoStep, ...). */
+#define DECLARE_CALL(name, params, args) CALL_##name,
+enum { CALL_NONE, PROXY_SPECIAL_FUNCTIONS(DECLARE_CALL) PROXY_STATUS_FUNCTIONS(DECLARE_CALL) };
+
+typedef struct {
+    unsigned magic;
+    fmi2Component backend;           /* pythonfmu's instance */
+    fmi2CallbackFunctions callbacks; /* given to pythonfmu, which keeps a pointer to it */
+    fmi2CallbackLogger host_logger;
+    fmi2StepFinished host_step_finished;
+    fmi2ComponentEnvironment host_env;
+    char *name;        /* the instance name, for the proxy's own messages */
+    int debug_logging; /* the host's loggingOn (fmi2Instantiate, fmi2SetDebugLogging) */
+    size_t ncategories; /* and its categories (none: all) */
+    char **categories;
+    int call;         /* CALL_... while a forwarded call runs, else CALL_NONE */
+    int error_logged; /* an fmi2Error message was logged during the current call */
+    int failed_init;  /* the instance failed initialisation: only fmi2FreeInstance is left */
+    int freed;        /* fmi2FreeInstance was called on a failed instance (leaked record) */
+} ProxyInstance;
+
+static void free_categories(char **categories, size_t n)
+{
+    for (size_t i = 0; i < n; ++i) free(categories[i]);
+    free(categories);
+}
+
+/* Whether the host asked for messages of this category: pythonfmu's own rule (debug logging
+ * on, and no category list or the category in it; a missing category is ""). */
+static int category_wanted(const ProxyInstance *self, fmi2String category)
+{
+    if (!self->debug_logging) return 0;
+    if (self->ncategories == 0) return 1;
+    for (size_t i = 0; i < self->ncategories; ++i)
+        if (strcmp(self->categories[i], category != NULL ? category : "") == 0) return 1;
+    return 0;
+}
+
+static int is_init_call(int call)
+{
+    return call == CALL_fmi2SetupExperiment || call == CALL_fmi2EnterInitializationMode ||
+           call == CALL_fmi2ExitInitializationMode;
+}
+
+/* A message of the proxy itself to the host's logger. */
+static void proxy_log(const ProxyInstance *self, fmi2Status status, const char *category, const char *fmt, ...)
+{
+    if (self->host_logger == NULL) return;
+    char text[1024];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof text, fmt, ap);
+    va_end(ap);
+    self->host_logger(self->host_env, self->name, status, category, "%s", text);
+}
+
+/* The logger pythonfmu calls: note the status, format the message, pass it on to the host. */
+static void proxy_logger(fmi2ComponentEnvironment env, fmi2String instanceName, fmi2Status status,
+                         fmi2String category, fmi2String message, ...)
+{
+    ProxyInstance *self = env;
+    if (self == NULL || self->freed) return; /* a leaked instance: the host's environment may be gone */
+    if (is_init_call(self->call)) {
+        if (status == fmi2Error)
+            self->error_logged = 1;
+        else if (status == fmi2Fatal && self->error_logged)
+            status = fmi2Error; /* pythonfmu's report of the exception raised after that error */
+    }
+    if (self->host_logger == NULL || message == NULL) return;
+    if (status < fmi2Error && !category_wanted(self, category)) return; /* errors always reach the host */
+    char small[2048];
+    char *text = small;
+    va_list ap;
+    va_start(ap, message);
+    int n = vsnprintf(small, sizeof small, message, ap);
+    va_end(ap);
+    if (n < 0) {
+        text = (char *)message; /* not a valid format: pass the text on as it is */
+    } else if ((size_t)n >= sizeof small) {
+        char *big = malloc((size_t)n + 1);
+        if (big != NULL) {
+            va_start(ap, message);
+            vsnprintf(big, (size_t)n + 1, message, ap);
+            va_end(ap);
+            text = big;
+        } /* else: the truncated text */
+    }
+    self->host_logger(self->host_env, instanceName, status, category, "%s", text);
+    if (text != small && text != message) free(text);
+}
+
+static void proxy_step_finished(fmi2ComponentEnvironment env, fmi2Status status)
+{
+    ProxyInstance *self = env;
+    if (self != NULL && !self->freed && self->host_step_finished != NULL)
+        self->host_step_finished(self->host_env, status);
+}
+
+/* The instance behind c at the start of a forwarded call, or NULL (the call returns fmi2Error). */
+static ProxyInstance *begin_call(fmi2Component c, int call, const char *name)
+{
+    ProxyInstance *self = c;
+    if (self == NULL || self->magic != PROXY_MAGIC) return NULL;
+    if (self->failed_init) {
+        if (call == CALL_fmi2Reset)
+            proxy_log(self, fmi2Error, "logStatusError",
+                      "%s: fmi2Reset is not possible: the initialisation of this instance failed (see the error "
+                      "logged by fmi2ExitInitializationMode) and pythonfmu cannot reset it; free it with "
+                      "fmi2FreeInstance and instantiate a new one",
+                      self->name);
+        else
+            proxy_log(self, fmi2Error, "logStatusError",
+                      "%s: %s refused: the initialisation of this instance failed (see the error logged by "
+                      "fmi2ExitInitializationMode); only fmi2FreeInstance is possible",
+                      self->name, name);
+        return NULL;
+    }
+    self->call = call;
+    self->error_logged = 0;
+    return self;
+}
+
+static fmi2Status end_call(ProxyInstance *self, int call, const char *name, fmi2Status status)
+{
+    if (is_init_call(call) && status == fmi2Fatal && self->error_logged) {
+        self->failed_init = 1;
+        status = fmi2Error;
+        proxy_log(self, fmi2Error, "logStatusError",
+                  "%s: %s failed (see the error above); the instance can only be freed (fmi2FreeInstance)",
+                  self->name, name);
+    }
+    self->call = CALL_NONE;
+    return status;
 }
 
 /* --- exported FMI 2.0 functions --------------------------------------------------------- */
@@ -319,20 +501,98 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
             fprintf(stderr, "%s: %s\n", instanceName ? instanceName : "fmi2Instantiate", load_error);
         return NULL;
     }
-    return backend.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, functions, visible,
-                                   loggingOn);
+    ProxyInstance *self = calloc(1, sizeof *self);
+    char *name = strdup(instanceName ? instanceName : "");
+    if (self == NULL || name == NULL) {
+        free(self);
+        free(name);
+        if (functions != NULL && functions->logger != NULL)
+            functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2Error,
+                              "logStatusError", "%s", "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    self->name = name;
+    self->debug_logging = loggingOn != fmi2False;
+    if (functions != NULL) {
+        self->host_logger = functions->logger;
+        self->host_step_finished = functions->stepFinished;
+        self->host_env = functions->componentEnvironment;
+    }
+    /* The host's callbacks, with the proxy's logger and this record as componentEnvironment
+     * (the members are const: initialise a copy and move it in). */
+    const fmi2CallbackFunctions callbacks = {
+        proxy_logger,
+        functions != NULL ? functions->allocateMemory : NULL,
+        functions != NULL ? functions->freeMemory : NULL,
+        self->host_step_finished != NULL ? proxy_step_finished : NULL,
+        self,
+    };
+    memcpy(&self->callbacks, &callbacks, sizeof callbacks);
+    self->magic = PROXY_MAGIC;
+    /* pythonfmu logs everything to the proxy, which applies the host's logging settings */
+    self->backend = backend.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &self->callbacks,
+                                            visible, fmi2True);
+    if (self->backend == NULL) {
+        self->magic = 0;
+        free(self->name);
+        free(self);
+        return NULL;
+    }
+    return self;
 }
 
 EXPORT void fmi2FreeInstance(fmi2Component c)
 {
-    if (backend.fmi2FreeInstance != NULL) backend.fmi2FreeInstance(c);
+    ProxyInstance *self = c;
+    if (self == NULL || self->magic != PROXY_MAGIC || backend.fmi2FreeInstance == NULL) return;
+    if (self->failed_init) {
+        /* pythonfmu's fmi2FreeInstance would crash after the fatal of the failed initialisation:
+         * leak its instance, and this record (pythonfmu keeps a pointer to self->callbacks). */
+        self->freed = 1;
+        self->magic = 0;
+        return;
+    }
+    backend.fmi2FreeInstance(self->backend);
+    self->magic = 0;
+    free_categories(self->categories, self->ncategories);
+    free(self->name);
+    free(self);
 }
 
-#define DEFINE_WRAPPER(name, params, args)                  \
-    EXPORT fmi2Status name params                           \
-    {                                                       \
-        if (backend.name == NULL) return fmi2Error;         \
-        return backend.name args;                           \
+/* The host's settings stay with the proxy; pythonfmu keeps logging everything to it. */
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                                      const fmi2String categories[])
+{
+    if (backend.fmi2SetDebugLogging == NULL) return fmi2Error;
+    ProxyInstance *self = begin_call(c, CALL_fmi2SetDebugLogging, "fmi2SetDebugLogging");
+    if (self == NULL) return fmi2Error;
+    size_t n = loggingOn != fmi2False && categories != NULL ? nCategories : 0;
+    char **copy = n > 0 ? calloc(n, sizeof *copy) : NULL;
+    int ok = n == 0 || copy != NULL;
+    for (size_t i = 0; ok && i < n; ++i) ok = (copy[i] = strdup(categories[i] != NULL ? categories[i] : "")) != NULL;
+    if (!ok) {
+        free_categories(copy, copy != NULL ? n : 0);
+        proxy_log(self, fmi2Error, "logStatusError", "%s: fmi2SetDebugLogging: out of memory", self->name);
+        return end_call(self, CALL_fmi2SetDebugLogging, "fmi2SetDebugLogging", fmi2Error);
+    }
+    free_categories(self->categories, self->ncategories);
+    self->categories = copy;
+    self->ncategories = n;
+    self->debug_logging = loggingOn != fmi2False;
+    return end_call(self, CALL_fmi2SetDebugLogging, "fmi2SetDebugLogging",
+                    backend.fmi2SetDebugLogging(self->backend, fmi2True, 0, NULL));
+}
+
+/* Every other function: forwarded to pythonfmu with its instance in place of the proxy's
+ * (c is reassigned, so that the argument list names pythonfmu's instance). */
+#define DEFINE_WRAPPER(name, params, args)                                       \
+    EXPORT fmi2Status name params                                                \
+    {                                                                            \
+        if (backend.name == NULL) return fmi2Error;                              \
+        ProxyInstance *self = begin_call(c, CALL_##name, #name);                 \
+        if (self == NULL) return fmi2Error;                                      \
+        c = self->backend;                                                       \
+        return end_call(self, CALL_##name, #name, backend.name args);            \
     }
 
 PROXY_STATUS_FUNCTIONS(DEFINE_WRAPPER)
