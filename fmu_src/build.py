@@ -203,7 +203,8 @@ def package_dirs() -> tuple[Path, Path]:
 def source_files(roots: Sequence[Path] | None = None) -> dict[str, Path]:
     """The source files that go into the hash, by ``<package>/<relative path>``.
 
-    Every ``.py`` file, and the ``.c`` and ``.h`` files of a ``native/`` folder.
+    Every ``.py`` file, the ``.c`` and ``.h`` files of a ``native/`` folder and the shipped
+    network weights (``weights/*.npz``).
 
     Parameters
     ----------
@@ -213,7 +214,7 @@ def source_files(roots: Sequence[Path] | None = None) -> dict[str, Path]:
     files: dict[str, Path] = {}
     for root in roots if roots is not None else package_dirs():
         root = Path(root)
-        found = [*root.rglob("*.py"), *root.glob("native/*.c"), *root.glob("native/*.h")]
+        found = [*root.rglob("*.py"), *root.glob("native/*.c"), *root.glob("native/*.h"), *root.glob("weights/*.npz")]
         for p in sorted(found):
             if "__pycache__" in p.parts:
                 continue

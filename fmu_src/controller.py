@@ -282,7 +282,8 @@ class MpcController:
             raise ConfigError(f"prediction_model = {model} needs neural-network weights ({kind!r} kind); none loaded")
         if nn.kind != kind:
             raise ConfigError(f"prediction_model = {model} needs a {kind!r} network; the weights hold {nn.kind!r}")
-        for name in ("mass", "J_xx", "J_yy", "J_zz", "g"):
+        # The residual is mostly the drag, so the aerodynamic parameters must match too.
+        for name in ("mass", "J_xx", "J_yy", "J_zz", "g", "rho", "CdA_x", "CdA_y", "CdA_z"):
             a, b = getattr(nn.params, name), getattr(self.airframe, name)
             if not math.isclose(a, b, rel_tol=1e-9):
                 raise ConfigError(

@@ -218,6 +218,41 @@ def sdc_xdot(sdc: SdcModel, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.einsum("kij,kj->ki", A, x) + (u - sdc.u0) @ sdc.B.T
 
 
+def rigid_body_xdot(x: np.ndarray, u: np.ndarray, params: AirframeParams) -> np.ndarray:
+    """Rigid-body dynamics without drag, elementwise for large batches.
+
+    The same function as :func:`sdc_xdot` with ``SdcModel(params, drag=False)`` (the SDC
+    form is exact), written out without building the ``(K, 12, 12)`` matrices; used where
+    tens of thousands of states are evaluated at once.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (K, 12)
+    u : numpy.ndarray, shape (K, 6)
+        Total input, N and N m.
+    params : AirframeParams
+
+    Returns
+    -------
+    numpy.ndarray, shape (K, 12)
+    """
+    xd = np.empty_like(x)
+    xd[:, 0:3], xd[:, 6:9] = kinematics(x)
+    vu, vv, vw = x[:, 3], x[:, 4], x[:, 5]
+    cf, sf = np.cos(x[:, 6]), np.sin(x[:, 6])
+    ct, st = np.cos(x[:, 7]), np.sin(x[:, 7])
+    p, q, r = x[:, 9], x[:, 10], x[:, 11]
+    m, g = params.mass, params.g
+    jx, jy, jz = params.J_xx, params.J_yy, params.J_zz
+    xd[:, 3] = u[:, 0] / m - g * st - (q * vw - r * vv)
+    xd[:, 4] = u[:, 1] / m + g * sf * ct - (r * vu - p * vw)
+    xd[:, 5] = u[:, 2] / m + g * cf * ct - (p * vv - q * vu)
+    xd[:, 9] = (u[:, 3] - (jz - jy) * q * r) / jx
+    xd[:, 10] = (u[:, 4] - (jx - jz) * r * p) / jy
+    xd[:, 11] = (u[:, 5] - (jy - jx) * p * q) / jz
+    return xd
+
+
 def _airframe_from_json(text: str, path: str) -> AirframeParams:
     try:
         values = json.loads(text)
@@ -392,7 +427,7 @@ class NnModel:
         X, U, single = self._batch(x, u)
         a = self.predict_accel(X, U)
         if self.kind == "residual":
-            a = a + sdc_xdot(self.sdc, X, U)[:, OUTPUT_STATES]
+            a = a + rigid_body_xdot(X, U, self.params)[:, OUTPUT_STATES]
         return a[0] if single else a
 
     def xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -415,7 +450,7 @@ class NnModel:
         X, U, single = self._batch(x, u)
         a = self.predict_accel(X, U)
         if self.kind == "residual":
-            xd = sdc_xdot(self.sdc, X, U)
+            xd = rigid_body_xdot(X, U, self.params)  # = A_c(x) x + B_c (u - u0) of self.sdc
             xd[:, OUTPUT_STATES] += a
         else:
             xd = np.empty_like(X)
