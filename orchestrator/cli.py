@@ -41,6 +41,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         scn.simulation.stop_time = args.stop_time
     if args.no_avoid:
         scn.set_avoidance(False)
+    try:
+        _apply_overrides(scn, args.set)
+    except ScenarioError as exc:
+        print(f"uavmpc run: error: {exc}", file=sys.stderr)
+        return 2
     fmus = ensure_fmus(args.dist)
     out = args.out / scn.name
     print(f"co-simulating '{scn.name}' ({scn.simulation.ordering}, plant: {scn.simulation.plant}) ...", file=sys.stderr)
@@ -71,9 +76,10 @@ def _suite_one(job: tuple) -> dict:
     from orchestrator.master import MasterError, run
     from orchestrator.metrics import run_metrics, suite_row
 
-    name, path, avoid, controller_fmu, plant_fmu = job
+    name, path, avoid, controller_fmu, plant_fmu, overrides = job
     scn = load_scenario(path)
     scn.set_avoidance(avoid)
+    _apply_overrides(scn, overrides)
     try:
         res = run(scn, controller_fmu, plant_fmu, progress=False)
     except MasterError as exc:
@@ -96,7 +102,7 @@ def cmd_suite(args: argparse.Namespace) -> int:
         print(f"uavmpc suite: error: no encounter scenario matches {args.only}", file=sys.stderr)
         return 2
     avoid = not args.no_avoid
-    jobs = [(n, str(p), avoid, fmus["controller"], fmus["plant"]) for n, p in encounters]
+    jobs = [(n, str(p), avoid, fmus["controller"], fmus["plant"], args.set) for n, p in encounters]
     print(
         f"running {len(jobs)} scenarios with avoidance {'on' if avoid else 'OFF'} ({args.jobs} workers) ...",
         file=sys.stderr,
@@ -112,6 +118,28 @@ def cmd_suite(args: argparse.Namespace) -> int:
     path.write_text(json.dumps(rows, indent=2))
     print(f"written to {path}")
     return 0 if all(r["pass"] for r in rows) else 1
+
+
+def _apply_overrides(scn, settings: list[str] | None) -> None:
+    """Apply ``NAME=VALUE`` controller-parameter overrides to every aircraft (validated)."""
+    from fmu_src.variables import CONTROLLER_VARIABLES
+
+    table = {v.name: v for v in CONTROLLER_VARIABLES if v.causality == "parameter"}
+    for item in settings or []:
+        name, sep, text = item.partition("=")
+        if not sep or name not in table or name == "wp_count" or name.startswith("wp"):
+            raise ScenarioError(
+                f"--set {item!r}: expected NAME=VALUE with NAME a controller parameter (not the mission)"
+            )
+        try:
+            value = float(text)
+        except ValueError:
+            raise ScenarioError(f"--set {item!r}: {text!r} is not a number") from None
+        var = table[name]
+        if (var.min is not None and value < var.min) or (var.max is not None and value > var.max):
+            raise ScenarioError(f"--set {item!r}: outside the allowed range [{var.min}, {var.max}]")
+        for ac in scn.aircraft:
+            ac.controller[name] = value
 
 
 def cmd_build(argv: Sequence[str]) -> int:
@@ -160,10 +188,22 @@ def make_parser() -> argparse.ArgumentParser:
         help="also write an animated GIF of the encounter (top view, altitude, safety circles, MPC plans)",
     )
     r.add_argument("--no-avoid", action="store_true", help="switch collision avoidance off for every aircraft")
+    r.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="controller parameter for every aircraft, e.g. --set prediction_model=2 (repeatable)",
+    )
     su = sub.add_parser("suite", help="run every shipped encounter scenario and print one table")
     su.add_argument("--no-avoid", action="store_true", help="avoidance off: every scenario must then show a conflict")
     su.add_argument("--only", nargs="+", metavar="NAME", help="run only these scenarios")
     su.add_argument("--jobs", type=int, default=2, help="parallel worker processes (default: %(default)s)")
+    su.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="controller parameter for every aircraft of every scenario, e.g. --set prediction_model=2 (repeatable)",
+    )
     su.add_argument("--out", type=Path, default=Path("results"), help="folder of the suite JSON (default: %(default)s)")
     su.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
     sub.add_parser("scenarios", help="list the shipped scenarios")
