@@ -3,7 +3,8 @@
 Prints a markdown table: controller step (library call, wall time) median and p99,
 OSQP's own solve time, and the closed-loop real-time factor through the fmpy master
 with both FMUs. Also compares the two prediction modes (frozen SDC vs SDC along the
-shifted previous plan) on flight quality, which is how the default was chosen.
+shifted previous plan) on flight quality, which is how the default was chosen, and the
+neural-network prediction model beside the SDC model.
 
 Usage::
 
@@ -46,15 +47,20 @@ def main() -> None:
     )
     fmus = ensure_fmus(args.dist, quiet=True)
     rows = []
-    for mode, label in ((1, "SDC along shifted plan (LTV, default)"), (0, "SDC frozen at x_k (paper)")):
-        for plant in ("fmu", "python"):
+    configs = (
+        ({"prediction_mode": 1}, "SDC along shifted plan (LTV, default)", ("fmu", "python")),
+        ({"prediction_mode": 0}, "SDC frozen at x_k (paper)", ("fmu", "python")),
+        ({"prediction_mode": 1, "prediction_model": 2}, "LTV, SDC + NN residual (shipped weights)", ("fmu",)),
+    )
+    for overrides, label, plants in configs:
+        for plant in plants:
             rtf, steps, solves, xt, dev, miss, fails = [], [], [], [], [], [], []
             for _ in range(args.repeats):
                 scn = load_scenario("default")
                 scn.simulation.stop_time = args.stop_time
                 scn.simulation.plant = plant
                 for ac in scn.aircraft:
-                    ac.controller["prediction_mode"] = mode
+                    ac.controller.update(overrides)
                 res = run(scn, fmus["controller"], fmus["plant"], progress=False)
                 m = run_metrics(res)["aircraft"]["uav1"]
                 rtf.append(res.real_time_factor)
