@@ -1065,4 +1065,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Once, after a full run, glibc reported heap corruption while the interpreter tore down
+    # the CasADi/IPOPT and FMU objects (after every result had been written). Leave without
+    # that teardown so that the exit code is the benchmark's own.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
