@@ -34,13 +34,13 @@ import numpy as np
 from fmu_src.avoidance import keepout_rows, parse_obstacles, separation
 from fmu_src.discretize import zoh
 from fmu_src.guidance import GuidanceConfig, WaypointGuidance, wrap_angle
-from fmu_src.nn import NnModel
+from fmu_src.nn import NnModel, sdc_xdot
 from fmu_src.qp import LtvMpcQp
 from fmu_src.sdc import SdcModel, position_attitude_jacobian
 from fmu_src.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, MAX_WAYPOINTS, PLAN_POINTS, STATUS_CODES
 from plant.dynamics import rotation_nb
 from plant.params import AirframeParams
-from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_U, I_ZD, N_U, N_X, POS, RATE, VEL
+from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_U, I_ZD, N_U, N_X, POS, RATE, STATE_NAMES, VEL
 
 _PARAMS = {v.name: v for v in CONTROLLER_VARIABLES if v.causality == "parameter"}
 _AIRFRAME_FIELDS = tuple(AirframeParams.__dataclass_fields__)
@@ -319,8 +319,7 @@ class MpcController:
         """``[v_b', omega_b']`` of the prediction model at states (K, 12) and total inputs (K, 6)."""
         a = self.nn.predict_accel(x, u)
         if self.nn.kind == "residual":
-            xd = np.einsum("kij,kj->ki", self.model.A(x), x) + (u - self.u0) @ self.model.B.T
-            a = a + xd[:, [3, 4, 5, 9, 10, 11]]
+            a = a + sdc_xdot(self.model, x, u)[:, [3, 4, 5, 9, 10, 11]]
         return a
 
     def reset_state(self) -> None:
@@ -385,8 +384,6 @@ class MpcController:
         if x.shape != (N_X,) or not np.all(np.isfinite(x)):
             res = self._fallback(bad_input=True)
             bad = [] if x.shape != (N_X,) else [i for i in range(N_X) if not np.isfinite(x[i])]
-            from plant.state import STATE_NAMES
-
             res.messages.append(
                 f"t = {t:.3f} s: non-finite input(s) {[STATE_NAMES[i] for i in bad]}: {STATUS_CODES[res.status]}"
             )
