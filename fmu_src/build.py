@@ -491,6 +491,7 @@ def native_host_step(fmu_path: Path, model_name: str, env: dict) -> NativeHostRe
             str(out),
             str(source),
             "-Wl,--no-undefined",  # no Python symbol may be linked: all are looked up at run time
+            "-Wl,-z,nodelete",  # stays loaded after dlclose: the pool of recycled instances lives here
             "-ldl",
             "-lpthread",
         ]

@@ -124,10 +124,10 @@ class UavMpcController(Fmi2Slave):
             self._nn = self._load_nn()
             self._ctrl = MpcController.from_parameters(self._parameters(), self._nn)
         except (ConfigError, NnWeightsError) as e:
-            self.log(f"{self.instance_name}: invalid parameter: {e}", Fmi2Status.error)
+            self.log(f"invalid parameter: {e}", Fmi2Status.error)
             raise
         except Exception as e:
-            self.log(f"{self.instance_name}: controller construction failed: {type(e).__name__}: {e}", Fmi2Status.error)
+            self.log(f"controller construction failed: {type(e).__name__}: {e}", Fmi2Status.error)
             raise
         self._applied = {n: self._values[n] for n in self._TUNABLE}
         self._k_next = 0

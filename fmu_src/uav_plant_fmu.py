@@ -97,7 +97,7 @@ class UavPlant(Fmi2Slave):
         if problems:
             for msg in problems:
                 self.log(msg, Fmi2Status.error)
-            raise PlantConfigError(f"{self.instance_name}: " + "; ".join(problems))
+            raise PlantConfigError("; ".join(problems))
         return plant
 
     def exit_initialization_mode(self) -> None:

@@ -17,6 +17,7 @@ name (the 6 force/moment commands).
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import shutil
 import sys
@@ -41,6 +42,23 @@ from orchestrator.scenario import Scenario
 from plant.integrators import plant_from_parameters, plant_outputs
 
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+
+#: Unpacked FMUs by (resolved path, size, mtime): every instance of an FMU file shares one folder,
+#: so that its binary is loaded once and the native-host proxy can recycle freed instances
+#: (a binary loaded from a new folder is a new library, with nothing to recycle).
+_UNPACKED: dict[tuple[str, int, int], str] = {}
+
+
+def _unpacked(fmu_path: Path) -> str:
+    """The folder the FMU file is unpacked in for this process (made on first use, removed at exit)."""
+    st = fmu_path.stat()
+    key = (str(fmu_path.resolve()), st.st_size, st.st_mtime_ns)
+    if key not in _UNPACKED:
+        folder = extract(str(fmu_path), unzipdir=tempfile.mkdtemp(prefix=f"{fmu_path.stem}_"))
+        _UNPACKED[key] = folder
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return _UNPACKED[key]
 
 
 class MasterError(RuntimeError):
@@ -108,7 +126,7 @@ class FmuComponent:
         self._worst_status = 0  # an instance that returned fmi2Fatal must not be called again
         md = read_model_description(str(self.fmu_path))
         self._vr = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
-        self._unzip = extract(str(self.fmu_path), unzipdir=tempfile.mkdtemp(prefix=f"{instance_name}_"))
+        self._unzip = _unpacked(self.fmu_path)
         self.inputs = [v.name for v in by_causality(table, "input")]
         self.outputs = [v.name for v in by_causality(table, "output")]
         for n in self.inputs + self.outputs + list(parameters):
@@ -134,7 +152,7 @@ class FmuComponent:
         try:
             self._call("instantiate", 0.0, lambda: self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True))
         except MasterError:
-            shutil.rmtree(self._unzip, ignore_errors=True)
+            _LOGS.pop(instance_name, None)
             raise
         try:
             self._call("setupExperiment", 0.0, lambda: self.fmu.setupExperiment(startTime=0.0))
@@ -195,7 +213,7 @@ class FmuComponent:
         self._call("doStep", t, lambda: self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h))
 
     def close(self) -> None:
-        """Terminate and free the instance (as far as its state allows), remove the unpacked FMU."""
+        """Terminate and free the instance (as far as its state allows)."""
         try:
             if self._worst_status <= 1:
                 self.fmu.terminate()
@@ -203,7 +221,6 @@ class FmuComponent:
                 self.fmu.freeInstance()
         finally:
             _LOGS.pop(self.name, None)
-            shutil.rmtree(self._unzip, ignore_errors=True)
 
 
 class PythonPlantComponent:

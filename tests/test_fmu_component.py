@@ -147,13 +147,42 @@ def _rss_bytes() -> int:
         return int(f.read().split()[1]) * 4096
 
 
-#: pythonfmu 0.7 executes the slave's module again at every fmi2Instantiate and keeps that
-#: execution's objects (module namespace, class, functions) alive: measured here at about
-#: 7 KiB per instantiation for a one-variable slave and 40 KiB for ours (a larger module).
-#: Moving the class out of the entry module crashes pythonfmu, so this part is outside the
-#: project's reach; the bound below allows it and catches any leak of our own (one leaked
-#: controller with its OSQP workspace is several MiB; the test also checks that none is alive).
-PYTHONFMU_PER_INSTANCE = 48 * 1024
+#: RSS growth allowed over 1000 instantiate/free cycles in total, not per cycle. pythonfmu 0.7
+#: alone keeps about 40 KiB per fmi2Instantiate of this FMU (40 MiB per 1000); the native-host
+#: proxy recycles freed instances, so the growth is bounded by the peak number of live ones.
+LEAK_BOUND = 4 * 2**20
+
+
+def _needs_proxy(fmus) -> None:
+    from fmu_src.build import read_build_info
+
+    if read_build_info(fmus["controller"])["native_host"]["status"] != "proxy":
+        pytest.skip("instance recycling is done by the native-host proxy, which this build has not (no C compiler)")
+
+
+def test_a_recycled_instance_is_a_fresh_instance(fmus):
+    """Free a pair in the middle of an avoidance manoeuvre; the next pair gets the recycled
+    pythonfmu instances and flies exactly like the first pair did from the start, and its
+    messages carry its own instance name."""
+    _needs_proxy(fmus)
+    c, p = _pair(fmus, "first")
+    try:
+        fresh = _ignore_times(c, _loop(c, p, 0, 50))
+        used = (c.fmu.component, p.fmu.component)
+    finally:
+        c.close()
+        p.close()
+    c, p = _pair(fmus, "second")
+    try:
+        assert (c.fmu.component, p.fmu.component) == used  # the proxy handed out the same records
+        np.testing.assert_array_equal(_ignore_times(c, _loop(c, p, 0, 50)), fresh)
+    finally:
+        c.close()
+        p.close()
+    with pytest.raises(MasterError) as exc:  # recycled again; its error names this instance
+        FmuComponent(fmus["controller"], "third", {**MISSION, "horizon_steps": 1}, CONTROLLER_VARIABLES)
+    assert "[third]" in str(exc.value) or "third" in str(exc.value), str(exc.value)
+    assert "first" not in str(exc.value) and "second" not in str(exc.value), str(exc.value)
 
 
 @pytest.mark.skipif(not __import__("os").path.exists("/proc/self/statm"), reason="needs /proc (Linux)")
@@ -163,6 +192,7 @@ def test_instantiate_and_free_1000_times_leaks_no_memory(fmus):
 
     import fmu_src.qp
 
+    _needs_proxy(fmus)
     path = str(fmus["controller"])
     md = read_model_description(path)
     unzip = extract(path)
@@ -180,16 +210,25 @@ def test_instantiate_and_free_1000_times_leaks_no_memory(fmus):
             f.freeInstance()
             del f
 
+    def slaves() -> list[str]:
+        return [type(o).__name__ for o in gc.get_objects()
+                if type(o).__name__ in ("UavMpcController", "MpcController", "LtvMpcQp") and not isinstance(o, type)]
+
     cycle(100)  # warm-up: imports, caches, allocator pools
     gc.collect()
+    slaves_before = slaves()
     before = _rss_bytes()
     cycle(1000)
     gc.collect()
     growth = _rss_bytes() - before
-    assert growth < 1000 * PYTHONFMU_PER_INSTANCE + 8 * 2**20, f"RSS grew by {growth / 2**20:.1f} MiB"
-    # None of our objects outlives its instance: no slave, controller or QP is left.
-    alive = [o for o in gc.get_objects() if type(o).__name__ in ("UavMpcController", "MpcController", "LtvMpcQp")]
-    assert [type(o).__name__ for o in alive if not isinstance(o, type)] == []
+    print(f"RSS growth over 1000 cycles: {growth / 2**10:.0f} KiB")
+    assert growth < LEAK_BOUND, f"RSS grew by {growth / 2**20:.1f} MiB over 1000 cycles"
+    # No controller or QP outlives its instance, and the 1000 cycles left no slave object
+    # behind: the one that waits in the proxy's pool (a fresh one, made by the reset that
+    # recycles a freed instance) was there after the warm-up already.
+    alive = slaves()
+    assert alive.count("MpcController") == 0 and alive.count("LtvMpcQp") == 0, alive
+    assert alive == slaves_before, (slaves_before, alive)
     assert fmu_src.qp  # imported in this process, so the class names above are the real ones
 
 

@@ -32,7 +32,7 @@
  * record (the fmi2Component the host sees) wrapping pythonfmu's instance, and pythonfmu gets a
  * copy of the host's callbacks in which the logger (and stepFinished, if any) is the proxy's:
  * it formats the variadic message with vsnprintf and forwards it as "%s" to the host's logger
- * with the host's componentEnvironment, instance name, status and category unchanged. While
+ * with the host's componentEnvironment and instance name, and status and category unchanged. While
  * fmi2SetupExperiment, fmi2EnterInitializationMode or fmi2ExitInitializationMode runs, the
  * proxy notes whether an fmi2Error message was logged. If so and the call returns fmi2Fatal,
  *
@@ -47,11 +47,29 @@
  *   - fmi2FreeInstance does not call pythonfmu, whose fmi2FreeInstance crashes the process
  *     after that fatal (it releases those Python objects a second time). The pythonfmu
  *     instance and its ProxyInstance record are leaked on purpose (about 30 KiB per failed
- *     initialisation, measured: less than pythonfmu 0.7 itself keeps for every instantiation),
- *     and other instances in the process keep working.
+ *     initialisation, measured), and other instances in the process keep working.
  *
  * A genuine fatal (no fmi2Error message logged first in that call) stays fmi2Fatal and the
  * instance is forwarded as before (after fmi2Fatal FMI 2.0 allows no further call).
+ *
+ * Recycled instances. pythonfmu 0.7 compiles and executes the slave's script again at every
+ * fmi2Instantiate and never releases that execution (module namespace, class, functions,
+ * code objects: about 40 KiB for the controller), and it inserts the resources folder into
+ * sys.path once more each time: a process that instantiates and frees FMUs in a loop grows
+ * without bound. pythonfmu's fmi2Reset, by contrast, only creates a new slave object from the
+ * class it already has. So fmi2FreeInstance keeps the pythonfmu instance: it resets it at once
+ * (which releases the slave object, the controller and its solver) and puts the record in a
+ * pool; fmi2Instantiate takes a pooled record with the same resource location and visible flag
+ * when there is one and hands it to the host as a new instance. The host cannot tell the
+ * difference: the record gets the host's instance name, callbacks and logging settings, and
+ * every message goes out under the current instance name (pythonfmu still knows the first
+ * one). The pool holds at most as many records as were alive at the same time, so memory is
+ * bounded by the peak number of instances. The library is linked with -z nodelete, so that the
+ * pool (and the loaded pythonfmu binary) survives a host that unloads the FMU's binary after
+ * each fmi2FreeInstance, as fmpy does; loading it again finds them. pythonfmu gets the proxy's own memory callbacks
+ * (calloc and free), never the host's, because a recycled instance outlives the host
+ * instance it was made for. An instance whose reset fails is not recycled (it is leaked, as
+ * after a failed initialisation).
  *
  * Logging. pythonfmu drops every message, fmi2Error ones included, unless debug logging is on
  * (loggingOn of fmi2Instantiate, fmi2SetDebugLogging). So that the proxy sees the error (and
@@ -366,8 +384,40 @@ typedef struct {
     int call;         /* CALL_... while a forwarded call runs, else CALL_NONE */
     int error_logged; /* an fmi2Error message was logged during the current call */
     int failed_init;  /* the instance failed initialisation: only fmi2FreeInstance is left */
-    int freed;        /* fmi2FreeInstance was called on a failed instance (leaked record) */
+    int freed;        /* fmi2FreeInstance was called: leaked (failed) or pooled (recycled) */
+    char *resources;  /* fmuResourceLocation of the first fmi2Instantiate (the pool's key) */
+    int visible;      /* and its visible flag */
+    void *next_pooled;
 } ProxyInstance;
+
+/* Records whose pythonfmu instance was reset by fmi2FreeInstance, ready for fmi2Instantiate. */
+static pthread_mutex_t pool_lock = PTHREAD_MUTEX_INITIALIZER;
+static ProxyInstance *pool;
+
+static void *proxy_calloc(size_t n, size_t size) { return calloc(n, size); }
+
+static void proxy_free(void *p) { free(p); }
+
+/* A pooled record for this resource location and visible flag, taken out of the pool, or NULL. */
+static ProxyInstance *take_pooled(fmi2String resources, int visible)
+{
+    pthread_mutex_lock(&pool_lock);
+    ProxyInstance **link = &pool;
+    while (*link != NULL && !(strcmp((*link)->resources, resources) == 0 && (*link)->visible == visible))
+        link = (ProxyInstance **)&(*link)->next_pooled;
+    ProxyInstance *found = *link;
+    if (found != NULL) *link = found->next_pooled;
+    pthread_mutex_unlock(&pool_lock);
+    return found;
+}
+
+static void put_pooled(ProxyInstance *self)
+{
+    pthread_mutex_lock(&pool_lock);
+    self->next_pooled = pool;
+    pool = self;
+    pthread_mutex_unlock(&pool_lock);
+}
 
 static void free_categories(char **categories, size_t n)
 {
@@ -435,7 +485,8 @@ static void proxy_logger(fmi2ComponentEnvironment env, fmi2String instanceName, 
             text = big;
         } /* else: the truncated text */
     }
-    self->host_logger(self->host_env, instanceName, status, category, "%s", text);
+    (void)instanceName; /* pythonfmu's: the first name of a recycled instance */
+    self->host_logger(self->host_env, self->name, status, category, "%s", text);
     if (text != small && text != message) free(text);
 }
 
@@ -501,10 +552,19 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
             fprintf(stderr, "%s: %s\n", instanceName ? instanceName : "fmi2Instantiate", load_error);
         return NULL;
     }
-    ProxyInstance *self = calloc(1, sizeof *self);
+    const char *resources = fmuResourceLocation != NULL ? fmuResourceLocation : "";
+    ProxyInstance *self = fmuType == fmi2CoSimulation ? take_pooled(resources, visible != fmi2False) : NULL;
+    int recycled = self != NULL;
+    if (!recycled) self = calloc(1, sizeof *self);
     char *name = strdup(instanceName ? instanceName : "");
-    if (self == NULL || name == NULL) {
-        free(self);
+    char *resources_copy = recycled ? self->resources : strdup(resources);
+    if (self == NULL || name == NULL || resources_copy == NULL) {
+        if (recycled)
+            put_pooled(self);
+        else {
+            free(self);
+            free(resources_copy);
+        }
         free(name);
         if (functions != NULL && functions->logger != NULL)
             functions->logger(functions->componentEnvironment, instanceName ? instanceName : "", fmi2Error,
@@ -512,29 +572,29 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, 
         return NULL;
     }
     self->name = name;
+    self->resources = resources_copy;
+    self->visible = visible != fmi2False;
     self->debug_logging = loggingOn != fmi2False;
-    if (functions != NULL) {
-        self->host_logger = functions->logger;
-        self->host_step_finished = functions->stepFinished;
-        self->host_env = functions->componentEnvironment;
-    }
-    /* The host's callbacks, with the proxy's logger and this record as componentEnvironment
-     * (the members are const: initialise a copy and move it in). */
-    const fmi2CallbackFunctions callbacks = {
-        proxy_logger,
-        functions != NULL ? functions->allocateMemory : NULL,
-        functions != NULL ? functions->freeMemory : NULL,
-        self->host_step_finished != NULL ? proxy_step_finished : NULL,
-        self,
-    };
-    memcpy(&self->callbacks, &callbacks, sizeof callbacks);
+    self->host_logger = functions != NULL ? functions->logger : NULL;
+    self->host_step_finished = functions != NULL ? functions->stepFinished : NULL;
+    self->host_env = functions != NULL ? functions->componentEnvironment : NULL;
+    self->call = CALL_NONE;
+    self->error_logged = 0;
+    self->next_pooled = NULL;
+    self->freed = 0;
     self->magic = PROXY_MAGIC;
+    if (recycled) return self; /* reset by fmi2FreeInstance: a fresh pythonfmu instance */
+    /* The proxy's logger and memory callbacks, with this record as componentEnvironment
+     * (the members are const: initialise a copy and move it in). */
+    const fmi2CallbackFunctions callbacks = {proxy_logger, proxy_calloc, proxy_free, proxy_step_finished, self};
+    memcpy(&self->callbacks, &callbacks, sizeof callbacks);
     /* pythonfmu logs everything to the proxy, which applies the host's logging settings */
     self->backend = backend.fmi2Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &self->callbacks,
                                             visible, fmi2True);
     if (self->backend == NULL) {
         self->magic = 0;
         free(self->name);
+        free(self->resources);
         free(self);
         return NULL;
     }
@@ -552,11 +612,20 @@ EXPORT void fmi2FreeInstance(fmi2Component c)
         self->magic = 0;
         return;
     }
-    backend.fmi2FreeInstance(self->backend);
+    /* Recycle (see "Recycled instances" above): the host's callbacks are dropped first, so that
+     * nothing the reset logs reaches a host that has let go of this instance. */
     self->magic = 0;
+    self->freed = 1;
+    self->host_logger = NULL;
+    self->host_step_finished = NULL;
+    self->host_env = NULL;
     free_categories(self->categories, self->ncategories);
+    self->categories = NULL;
+    self->ncategories = 0;
     free(self->name);
-    free(self);
+    self->name = NULL;
+    if (backend.fmi2Reset(self->backend) == fmi2OK) put_pooled(self);
+    /* else: leaked, like a failed initialisation (pythonfmu's free is unsafe after a fatal) */
 }
 
 /* The host's settings stay with the proxy; pythonfmu keeps logging everything to it. */
