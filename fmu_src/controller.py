@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fmu_src.avoidance import keepout_rows, parse_obstacles, separation
-from fmu_src.discretize import zoh
+from fmu_src.discretize import BatchZoh
 from fmu_src.guidance import GuidanceConfig, WaypointGuidance, wrap_angle
 from fmu_src.nn import NnModel, sdc_xdot
 from fmu_src.qp import LtvMpcQp
@@ -185,11 +185,8 @@ class MpcController:
         self.u0 = self.model.u0
         self.u_scale = 0.5 * (p.u_max - p.u_min)
         self.B_scaled = self.model.B * self.u_scale
-        # Similarity scaling for the matrix exponential: attitude and rates in units of
-        # 1/30 rad, normal force and moments in smaller units, so that the 75 m/s entries
-        # of S(v_b) and d(R v)/dTheta no longer dominate the norm (fewer squarings).
-        self._zoh_x_scale = np.array([1.0] * 6 + [1.0 / 30.0] * 6)
-        self._zoh_u_scale = np.array([1.0, 1.0, 0.1, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0])
+        self._set_discretisation_grid(self.dt)
+        self._B_aff = np.zeros((self.N, N_X, N_U + 1))
         self.u_trim = self._trim(self.speed_cmd)
         self.guid_cfg = GuidanceConfig(
             speed_cmd=self.speed_cmd,
@@ -486,6 +483,17 @@ class MpcController:
         return out
 
     # --- helpers ----------------------------------------------------------------------------
+    def _set_discretisation_grid(self, dt: np.ndarray) -> None:
+        """The step lengths (N,) s that :meth:`_discretise` uses (the prediction grid)."""
+        # Similarity scaling for the matrix exponential: attitude and rates in units of
+        # 1/30 rad, normal force and moments in smaller units, so that the 75 m/s entries
+        # of S(v_b) and d(R v)/dTheta no longer dominate the norm (fewer squarings).
+        zoh_x_scale = np.array([1.0] * 6 + [1.0 / 30.0] * 6)
+        zoh_u_scale = np.array([1.0, 1.0, 0.1, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0])
+        # The inputs, plus the affine column (coupling, NN) as a 7th input held at 1.
+        self._zoh = BatchZoh(dt, N_X, N_U + 1, zoh_x_scale, zoh_u_scale)
+        self._zoh_plain = BatchZoh(dt, N_X, N_U, zoh_x_scale, zoh_u_scale[:N_U])
+
     def _discretise(
         self, lin: np.ndarray, Jp: np.ndarray, u_lin: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -499,11 +507,12 @@ class MpcController:
         """
         A = self.model.A(lin)
         if not self.coupling and self.nn is None:
-            Ad, Bd = zoh(A, self.B_scaled, self.dt, self._zoh_x_scale, self._zoh_u_scale[:N_U])
+            Ad, Bd = self._zoh_plain(A, self.B_scaled)
             return Ad, Bd, np.zeros((self.N, N_X))
         # Affine column so that the model stays exact on the linearisation trajectory.
-        B = np.zeros((self.N, N_X, N_U + 1))
+        B = self._B_aff
         B[:, :, :N_U] = self.B_scaled
+        B[:, :, N_U] = 0.0
         if self.coupling:
             A[:, 0:3, 6:9] = Jp
             B[:, 0:3, N_U] = -np.einsum("kij,kj->ki", Jp, lin[:, EUL])
@@ -520,7 +529,7 @@ class MpcController:
                 A[:, rows, :] += J_x
                 B[:, rows, :N_U] += J_u * self.u_scale
                 B[:, rows, N_U] += c
-        Ad, Bd = zoh(A, B, self.dt, self._zoh_x_scale, self._zoh_u_scale)
+        Ad, Bd = self._zoh(A, B)
         return Ad, Bd[:, :, :N_U], Bd[:, :, N_U]
 
     def _absolute_plan(self) -> np.ndarray:

@@ -4,6 +4,11 @@
 ``dt_j``, computed from one matrix exponential of the augmented matrix
 ``[[A, B], [0, 0]] dt`` per node, all nodes at once (batched scaling and squaring). A constant
 affine term is handled by the caller as an equivalent input offset.
+
+:func:`zoh` never forms the augmented ``(n + m)``-square matrices: their last ``m`` rows are
+zero, so every power keeps zero bottom rows and the exponential keeps ``[0, I]`` there. It
+works on the top ``n`` rows only (:func:`expm_top_rows`), which takes ``n / (n + m)`` of the
+arithmetic of a full product (0.4 for the controller's 12 states and 7 inputs).
 """
 
 from __future__ import annotations
@@ -37,8 +42,7 @@ def expm_batch(M: np.ndarray) -> np.ndarray:
     M = np.asarray(M, float)
     n = M.shape[-1]
     # Each matrix gets its own scaling 2^-s_k; short steps then need fewer squarings.
-    norms = np.abs(M).sum(axis=-2).max(axis=-1)
-    s = np.where(norms <= _THETA, 0, np.ceil(np.log2(np.maximum(norms, _THETA) / _THETA))).astype(int)
+    s = _scaling_exponents(np.abs(M).sum(axis=-2).max(axis=-1))
     X = M * (0.5**s)[:, None, None]
     # Taylor polynomial of degree 12 by Paterson-Stockmeyer (5 batched products and no
     # linear solve, which numpy does slowly for small batched matrices). With
@@ -61,6 +65,118 @@ def expm_batch(M: np.ndarray) -> np.ndarray:
     return E
 
 
+def _scaling_exponents(norms: np.ndarray) -> np.ndarray:
+    """Squarings ``s`` per matrix so that ``norm / 2^s <= _THETA``."""
+    return np.where(norms <= _THETA, 0, np.ceil(np.log2(np.maximum(norms, _THETA) / _THETA))).astype(int)
+
+
+def expm_top_rows(T: np.ndarray) -> np.ndarray:
+    """Top rows of ``expm([[F, G], [0, 0]])`` for a stack of ``F`` (n, n) and ``G`` (n, m).
+
+    The same scaling and squaring with the degree-12 Taylor polynomial as :func:`expm_batch`
+    (the same accuracy), on the ``n`` rows that are not trivial: every power of the augmented
+    matrix is ``[[F^k, F^(k-1) G], [0, 0]]``, so a product needs only ``F``-block @ top rows,
+    and a squaring of ``[[Phi, Gam], [0, I]]`` is ``[Phi @ Phi, Phi @ Gam + Gam]``.
+
+    Parameters
+    ----------
+    T : numpy.ndarray, shape (K, n, n + m)
+        ``[F, G]`` per matrix.
+
+    Returns
+    -------
+    numpy.ndarray, shape (K, n, n + m)
+        ``[Phi, Gam]``: ``Phi = expm(F)``, ``Gam = (sum_k F^k / (k + 1)!) G``.
+    """
+    T = np.asarray(T, float)
+    K, n, nm = T.shape
+    # 1-norm of the augmented matrix: its columns are those of T (the bottom rows are zero).
+    s = _scaling_exponents(np.abs(T).sum(axis=-2).max(axis=-1))
+    # Sorted by s, the matrices that need a k-th squaring are a suffix: square views in place.
+    order = None if np.all(s[:-1] <= s[1:]) else np.argsort(s, kind="stable")
+    if order is not None:
+        T, s = T[order], s[order]
+    X1 = T * np.ldexp(1.0, -s)[:, None, None]
+    X2 = X1[:, :, :n] @ X1
+    X3 = X2[:, :, :n] @ X1
+    X4 = X2[:, :, :n] @ X2
+    c = _TAYLOR
+    # Horner in X4 over the blocks c_4g I + c_4g+1 X + c_4g+2 X^2 + c_4g+3 X^3 (top rows; the
+    # identity's bottom-right block only reaches the final sum, the exponential's [0, I]).
+    E = c[12] * X4 + c[11] * X3 + c[10] * X2 + c[9] * X1
+    _add_diagonal(E, c[8], n)
+    E = E[:, :, :n] @ X4
+    E += c[7] * X3 + c[6] * X2 + c[5] * X1
+    _add_diagonal(E, c[4], n)
+    E = E[:, :, :n] @ X4
+    E += c[3] * X3 + c[2] * X2 + X1
+    _add_diagonal(E, 1.0, n)
+    starts = np.searchsorted(s, np.arange(1, int(s[-1]) + 1 if K else 1), side="left")
+    for j in starts:  # k-th squaring of the matrices with s >= k
+        Ej = E[j:]
+        sq = Ej[:, :, :n] @ Ej
+        sq[:, :, n:] += Ej[:, :, n:]
+        Ej[...] = sq
+    if order is not None:
+        E[order] = E.copy()
+    return E
+
+
+def _add_diagonal(E: np.ndarray, value: float, n: int) -> None:
+    """``E[:, i, i] += value`` for i < n, in place."""
+    E.reshape(E.shape[0], -1)[:, :: E.shape[2] + 1][:, :n] += value
+
+
+class BatchZoh:
+    """Zero-order hold on a fixed time grid, with the scaling factors computed once.
+
+    ``x_{j+1} = Ad_j x_j + Bd_j u_j`` for ``x' = A_j x + B_j u`` held over ``dt_j``.
+
+    Parameters
+    ----------
+    dt : numpy.ndarray, shape (K,)
+        Step lengths, s.
+    n, m : int
+        Numbers of states and inputs.
+    x_scale, u_scale : numpy.ndarray, shapes (n,) and (m,), optional
+        Diagonal similarity ``x = D_x x~``, ``u = D_u u~`` applied before the exponential
+        and undone after it. It changes nothing mathematically; balancing the blocks
+        lowers the norm and so the number of squarings.
+    """
+
+    def __init__(
+        self, dt: np.ndarray, n: int, m: int, x_scale: np.ndarray | None = None, u_scale: np.ndarray | None = None
+    ) -> None:
+        dt = np.asarray(dt, float)[:, None, None]
+        dx = np.ones(n) if x_scale is None else np.asarray(x_scale, float)
+        du = np.ones(m) if u_scale is None else np.asarray(u_scale, float)
+        self.n, self.m = n, m
+        self._in_A = dt * (dx[None, None, :] / dx[None, :, None])  # (K, n, n)
+        self._in_B = dt * (du[None, None, :] / dx[None, :, None])  # (K, n, m)
+        self._out_A = dx[:, None] / dx[None, :]  # (n, n)
+        self._out_B = dx[:, None] / du[None, :]  # (n, m)
+        self._T = np.empty((len(dt), n, n + m))
+
+    def __call__(self, A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Discretise.
+
+        Parameters
+        ----------
+        A : numpy.ndarray, shape (K, n, n)
+        B : numpy.ndarray, shape (K, n, m) or (n, m)
+
+        Returns
+        -------
+        Ad : numpy.ndarray, shape (K, n, n)
+        Bd : numpy.ndarray, shape (K, n, m)
+        """
+        n, T = self.n, self._T
+        np.multiply(A, self._in_A, out=T[:, :, :n])
+        np.multiply(B, self._in_B, out=T[:, :, n:])
+        E = expm_top_rows(T)
+        return E[:, :, :n] * self._out_A, E[:, :, n:] * self._out_B
+
+
 def zoh(
     A: np.ndarray,
     B: np.ndarray,
@@ -70,6 +186,8 @@ def zoh(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Zero-order-hold discretisation of ``x' = A x + B u`` over ``dt``, per node.
 
+    One-off form of :class:`BatchZoh` (which see for the parameters).
+
     Parameters
     ----------
     A : numpy.ndarray, shape (K, n, n)
@@ -77,25 +195,11 @@ def zoh(
     dt : numpy.ndarray, shape (K,)
         Step lengths, s.
     x_scale, u_scale : numpy.ndarray, shapes (n,) and (m,), optional
-        Diagonal similarity ``x = D_x x~``, ``u = D_u u~`` applied before the exponential
-        and undone after it. It changes nothing mathematically; balancing the blocks
-        lowers the norm and so the number of squarings.
 
     Returns
     -------
     Ad : numpy.ndarray, shape (K, n, n)
     Bd : numpy.ndarray, shape (K, n, m)
     """
-    K, n, _ = A.shape
-    B = np.broadcast_to(B, (K, n, B.shape[-1]))
-    m = B.shape[-1]
-    dx = np.ones(n) if x_scale is None else np.asarray(x_scale, float)
-    du = np.ones(m) if u_scale is None else np.asarray(u_scale, float)
-    M = np.zeros((K, n + m, n + m))
-    dt = np.asarray(dt, float)[:, None, None]
-    M[:, :n, :n] = A * (dt * dx[None, None, :] / dx[None, :, None])
-    M[:, :n, n:] = B * (dt * du[None, None, :] / dx[None, :, None])
-    E = expm_batch(M)
-    Ad = E[:, :n, :n] * (dx[None, :, None] / dx[None, None, :])
-    Bd = E[:, :n, n:] * (dx[None, :, None] / du[None, None, :])
-    return Ad, Bd
+    A = np.asarray(A, float)
+    return BatchZoh(dt, A.shape[1], np.shape(B)[-1], x_scale, u_scale)(A, B)

@@ -109,11 +109,12 @@ class SdcModel:
         K = X.shape[0]
         p = self.params
         u, v, w = X[:, 3], X[:, 4], X[:, 5]
-        phi, theta, psi = X[:, 6], X[:, 7], X[:, 8]
         pr, qr, rr = X[:, 9], X[:, 10], X[:, 11]
-        cf, sf = np.cos(phi), np.sin(phi)
-        ct, st = np.cos(theta), np.sin(theta)
-        cp, sp = np.cos(psi), np.sin(psi)
+        # One call per function for the three angles (the batch is small: calls dominate).
+        c3, s3 = np.cos(X[:, 6:9]), np.sin(X[:, 6:9])
+        cf, ct, cp = c3[:, 0], c3[:, 1], c3[:, 2]
+        sf, st, sp = s3[:, 0], s3[:, 1], s3[:, 2]
+        scs, ccs = sinc(X[:, 6:8]), cosc(X[:, 6:8])  # of phi and theta
         g = p.g
         A = np.zeros((K, N_X, N_X))
         # R_BI^T = R_nb
@@ -133,10 +134,10 @@ class SdcModel:
             A[:, 4, 4] = k * p.CdA_y
             A[:, 5, 5] = k * p.CdA_z
         # A23: g_b - [0, 0, g] = g [-sin(theta), sin(phi) cos(theta), cos(phi) cos(theta) - 1]
-        A[:, 3, 7] = -g * sinc(theta)
-        A[:, 4, 6] = g * ct * sinc(phi)
-        A[:, 5, 6] = g * ct * cosc(phi)
-        A[:, 5, 7] = g * cosc(theta)
+        A[:, 3, 7] = -g * scs[:, 1]
+        A[:, 4, 6] = g * ct * scs[:, 0]
+        A[:, 5, 6] = g * ct * ccs[:, 0]
+        A[:, 5, 7] = g * ccs[:, 1]
         # A24 = S(v_b)
         A[:, 3, 10] = -w
         A[:, 3, 11] = v

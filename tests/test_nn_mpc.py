@@ -24,7 +24,7 @@ def test_nn_linearisation_is_exact_along_the_plan():
     lin[:, 9:12] = rng.normal(0, 0.1, (ctrl.N, 3))
     u = ctrl.u_trim + rng.normal(0, 20, (ctrl.N, 6))
     # Continuous-time model of the QP at the linearisation points: tiny steps make ZOH ~ Euler.
-    ctrl.dt = np.full(ctrl.N, 1e-6)
+    ctrl._set_discretisation_grid(np.full(ctrl.N, 1e-6))
     from fmu_src.sdc import position_attitude_jacobian
 
     Ad, Bd, e = ctrl._discretise(lin, position_attitude_jacobian(lin), u)
