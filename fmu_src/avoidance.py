@@ -81,22 +81,15 @@ def parse_obstacles(raw: np.ndarray | None, p0_n: np.ndarray) -> tuple[Obstacles
         e = np.zeros(0)
         return Obstacles(e.astype(int), e.astype(bool), np.zeros((0, 3)), np.zeros((0, 3)), e), msgs
     raw = np.asarray(raw, float).reshape(MAX_OBSTACLES, N_OBS_FIELDS)
-    keep = []
-    for i in range(MAX_OBSTACLES):
-        if not raw[i, 0] > 0.5:
-            continue
-        row = raw[i]
-        if not np.all(np.isfinite(row)) or row[8] < 0.0 or int(row[1]) not in (KIND_SPHERE, KIND_CYLINDER):
-            msgs.append(f"obstacle slot {i} ignored: non-finite data, negative radius or unknown kind {row[1]!r}")
-            continue
-        keep.append(i)
-    idx = np.array(keep, int)
-    p = raw[idx, 2:5].copy()
-    p -= p0_n
-    return (
-        Obstacles(idx, raw[idx, 1].astype(int) == KIND_CYLINDER, p, raw[idx, 5:8].copy(), raw[idx, 8].copy()),
-        msgs,
-    )
+    active = raw[:, 0] > 0.5
+    with np.errstate(invalid="ignore"):
+        known_kind = (raw[:, 1] == KIND_SPHERE) | (raw[:, 1] == KIND_CYLINDER)
+        good = np.isfinite(raw).all(axis=1) & (raw[:, 8] >= 0.0) & known_kind
+    for i in np.flatnonzero(active & ~good):
+        msgs.append(f"obstacle slot {i} ignored: non-finite data, negative radius or unknown kind {raw[i, 1]!r}")
+    idx = np.flatnonzero(active & good)
+    rows = raw[idx]
+    return Obstacles(idx, rows[:, 1] == KIND_CYLINDER, rows[:, 2:5] - p0_n, rows[:, 5:8], rows[:, 8]), msgs
 
 
 def separation(p_plan: np.ndarray, obs: Obstacles, o_pred: np.ndarray) -> np.ndarray:
@@ -113,8 +106,9 @@ def separation(p_plan: np.ndarray, obs: Obstacles, o_pred: np.ndarray) -> np.nda
     numpy.ndarray, shape (N, K), m (negative inside).
     """
     d = p_plan[:, None, :] - o_pred
-    d[:, obs.cylinder, 2] = 0.0
-    return np.linalg.norm(d, axis=2) - obs.radius[None, :]
+    if obs.cylinder.any():
+        d[:, obs.cylinder, 2] = 0.0
+    return np.sqrt((d * d).sum(axis=2)) - obs.radius[None, :]
 
 
 def keepout_rows(
@@ -147,21 +141,25 @@ def keepout_rows(
         ``n' p >= lower``.
     """
     d = p_lin[:, None, :] - o_pred
-    d[:, obs.cylinder, 2] = 0.0
+    if obs.cylinder.any():
+        d[:, obs.cylinder, 2] = 0.0
     r_keep = obs.radius[None, :] + clearance  # (1, K)
-    t = track_n / np.maximum(np.linalg.norm(track_n, axis=1, keepdims=True), 1e-9)
-    right = np.stack([-t[:, 1], t[:, 0]], axis=1)  # (N, 2)
-    along = np.einsum("nkj,nj->nk", d[:, :, 0:2], t)
-    lateral = np.einsum("nkj,nj->nk", d[:, :, 0:2], right)
+    t = track_n / np.maximum(np.sqrt((track_n * track_n).sum(axis=1, keepdims=True)), 1e-9)
+    right = np.empty_like(t)  # (N, 2)
+    right[:, 0], right[:, 1] = -t[:, 1], t[:, 0]
+    dx, dy = d[:, :, 0], d[:, :, 1]
+    along = dx * t[:, 0:1] + dy * t[:, 1:2]
+    lateral = dx * right[:, 0:1] + dy * right[:, 1:2]
     tie = (along < 0.0) & (np.abs(lateral) < band * r_keep)
-    shift = np.where(tie, band * r_keep - lateral, 0.0)
-    d[:, :, 0:2] += shift[:, :, None] * right[:, None, :]
-    norm = np.linalg.norm(d, axis=2, keepdims=True)
+    if tie.any():
+        shift = np.where(tie, band * r_keep - lateral, 0.0)
+        d[:, :, 0:2] += shift[:, :, None] * right[:, None, :]
+    norm = np.sqrt((d * d).sum(axis=2, keepdims=True))
     degenerate = norm[..., 0] < 1e-6
     n = d / np.maximum(norm, 1e-9)
-    if np.any(degenerate):
+    if degenerate.any():
         n[degenerate] = np.concatenate(
             [np.broadcast_to(right[:, None, :], d.shape[:2] + (2,)), np.zeros(d.shape[:2] + (1,))], axis=2
         )[degenerate]
-    lower = np.einsum("nkj,nkj->nk", n, o_pred) + r_keep
+    lower = (n * o_pred).sum(axis=2) + r_keep
     return n, lower

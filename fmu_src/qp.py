@@ -281,7 +281,9 @@ class LtvMpcQp:
             # the iterates depend on the machine's load and a restored state irreproducible.
             adaptive_rho_interval=25,
             scaling=0,  # see the fixed equilibration above
-            check_termination=10,
+            # Warm-started solves converge in 10-20 iterations: checking every 5th (measured on
+            # B1: 15 instead of 20 at the median, 0.15 ms less per sample) costs less than it saves.
+            check_termination=5,
         )
         opts.update(settings or {})
         self.solver = osqp.OSQP()
