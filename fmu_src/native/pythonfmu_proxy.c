@@ -330,6 +330,22 @@ static int ensure_python(char *err, size_t err_size)
     *(void **)(&backend.name) = dlsym(handle, #name);                                 \
     if (backend.name == NULL) FAIL("%s does not export %s: %s", path, #name, dlerror());
 
+/* pythonfmu 0.7's exported finalizePythonInterpreter(), or NULL (see at_exit). */
+static void (*backend_finalize)(void);
+
+/* At process exit pythonfmu's binary is still loaded (it is never unloaded, see "Recycled
+ * instances"), and pythonfmu 0.7 then releases its global std::shared_ptr<PyState> twice:
+ * once in the C++ static destructors (run by exit()) and once more, on the destroyed object,
+ * in its __attribute__((destructor)) (run later by _dl_fini), writing into freed memory.
+ * That aborted about one process in twenty ("corrupted double-linked list"). Registered
+ * right after pythonfmu's binary is loaded, this handler runs before those static
+ * destructors (exit handlers run in reverse order) and empties the pointer the way
+ * pythonfmu's own destructor would; both later releases then find it empty. */
+static void at_exit(void)
+{
+    if (backend_finalize != NULL) backend_finalize();
+}
+
 static int load(char *err, size_t err_size)
 {
     Dl_info self;
@@ -350,6 +366,8 @@ static int load(char *err, size_t err_size)
     RESOLVE(fmi2FreeInstance, , )
     PROXY_SPECIAL_FUNCTIONS(RESOLVE)
     PROXY_STATUS_FUNCTIONS(RESOLVE)
+    *(void **)(&backend_finalize) = dlsym(handle, "finalizePythonInterpreter"); /* optional */
+    if (backend_finalize != NULL) atexit(at_exit);
     return 1;
 }
 
