@@ -17,8 +17,8 @@ name (the 6 force/moment commands).
 
 from __future__ import annotations
 
-import atexit
 import ctypes
+import multiprocessing.util
 import shutil
 import sys
 import tempfile
@@ -57,7 +57,10 @@ def _unpacked(fmu_path: Path) -> str:
     if key not in _UNPACKED:
         folder = extract(str(fmu_path), unzipdir=tempfile.mkdtemp(prefix=f"{fmu_path.stem}_"))
         _UNPACKED[key] = folder
-        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+        # Removed at exit, in worker processes too: multiprocessing runs its finalizers where
+        # a pool worker skips atexit (it ends with os._exit), and from atexit elsewhere.
+        multiprocessing.util.Finalize(None, shutil.rmtree, args=(folder,), kwargs={"ignore_errors": True},
+                                      exitpriority=0)
     return _UNPACKED[key]
 
 
