@@ -82,9 +82,8 @@ def parse_obstacles(raw: np.ndarray | None, p0_n: np.ndarray) -> tuple[Obstacles
         return Obstacles(e.astype(int), e.astype(bool), np.zeros((0, 3)), np.zeros((0, 3)), e), msgs
     raw = np.asarray(raw, float).reshape(MAX_OBSTACLES, N_OBS_FIELDS)
     active = raw[:, 0] > 0.5
-    with np.errstate(invalid="ignore"):
-        known_kind = (raw[:, 1] == KIND_SPHERE) | (raw[:, 1] == KIND_CYLINDER)
-        good = np.isfinite(raw).all(axis=1) & (raw[:, 8] >= 0.0) & known_kind
+    known_kind = (raw[:, 1] == KIND_SPHERE) | (raw[:, 1] == KIND_CYLINDER)  # NaN compares False, silently
+    good = np.isfinite(raw).all(axis=1) & (raw[:, 8] >= 0.0) & known_kind
     for i in np.flatnonzero(active & ~good):
         msgs.append(f"obstacle slot {i} ignored: non-finite data, negative radius or unknown kind {raw[i, 1]!r}")
     idx = np.flatnonzero(active & good)

@@ -398,7 +398,8 @@ class MpcController:
         x0 = x.copy()
         x0[POS] = 0.0
         ref = self.guidance.references(x0, psi_cmd, z_target - x[I_ZD], self.tau)
-        u_ref = np.tile((self.u_trim - self.u0 - self.d_hat) / self.u_scale, (self.N, 1))
+        u_ref = np.empty((self.N, N_U))
+        u_ref[:] = (self.u_trim - self.u0 - self.d_hat) / self.u_scale
         # Coordinated-turn load factor on the normal force reference.
         u_ref[:, 2] = (
             -self.airframe.mass * self.airframe.g * np.cos(ref[:, I_THETA]) / np.cos(ref[:, I_PHI])

@@ -15,6 +15,7 @@ responses towards the commands (no loop over the horizon).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,9 +24,12 @@ from plant.state import I_PHI, I_PSI, I_THETA, I_U, I_ZD, N_X, RATE
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap an angle to (-pi, pi], rad."""
+    """Wrap an angle to (-pi, pi], rad (a float for a scalar, else an array)."""
+    if np.ndim(a) == 0:  # the controller's scalars: Python's float modulo, as np.mod, without array calls
+        w = math.pi - (math.pi - float(a)) % (2.0 * math.pi)
+        return w + 2.0 * math.pi if w <= -math.pi else w  # the modulo can round up to exactly 2 pi
     w = np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
-    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)  # np.mod can round up to exactly 2 pi
+    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
 @dataclass(frozen=True)
@@ -166,16 +170,17 @@ class WaypointGuidance:
         if self.complete:
             chi_cmd, z_t, e = self.final_course, self.final_z, 0.0
         else:
+            # Scalars in plain floats: numpy calls on single numbers cost microseconds each.
             wp = self.wp[self.index]
-            leg = wp[:2] - self.leg_start[:2]
-            t = leg / max(float(np.hypot(*leg)), 1e-9)
-            rel = p_n[:2] - self.leg_start[:2]
-            e = float(rel[0] * -t[1] + rel[1] * t[0])
-            chi_cmd = float(np.arctan2(t[1], t[0]) - np.arctan(e / self.cfg.los_distance))
+            lx, ly = float(wp[0] - self.leg_start[0]), float(wp[1] - self.leg_start[1])
+            ln = max(math.hypot(lx, ly), 1e-9)
+            tx, ty = lx / ln, ly / ln
+            e = float(p_n[0] - self.leg_start[0]) * -ty + float(p_n[1] - self.leg_start[1]) * tx
+            chi_cmd = math.atan2(ty, tx) - math.atan(e / self.cfg.los_distance)
             z_t = float(wp[2])
-        ground = float(np.hypot(v_n[0], v_n[1]))
-        crab = float(wrap_angle(np.arctan2(v_n[1], v_n[0]) - psi)) if ground > 1.0 else 0.0
-        crab = float(np.clip(crab, -0.5, 0.5))
+        ground = math.hypot(float(v_n[0]), float(v_n[1]))
+        crab = float(wrap_angle(math.atan2(v_n[1], v_n[0]) - psi)) if ground > 1.0 else 0.0
+        crab = min(max(crab, -0.5), 0.5)
         return float(wrap_angle(chi_cmd - crab)), z_t, e
 
     def references(self, x0: np.ndarray, psi_cmd: float, z_target: float, tau: np.ndarray) -> np.ndarray:

@@ -372,7 +372,7 @@ class LtvMpcQp:
         self._q[self.ix : self.iu] = qx.ravel()
         self._q[self.iu : self.isl] = -(self._R * u_ref).ravel()
         q_s, l_s, u_s = self._scaled_vectors()
-        self.solver.update(q=q_s, l=l_s, u=u_s, Ax=self._Ax * self._fA)
+        self._update_solver(q_s, l_s, u_s, self._Ax * self._fA)
         # Warm start from the shifted plan (primal) and the last duals, explicitly, so that a
         # restored state reproduces the same iterations.
         z = np.zeros(self.n_z)
@@ -421,6 +421,25 @@ class LtvMpcQp:
             update_time=t_update,
             solve_time=float(info.solve_time),
         )
+
+    def _update_solver(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray, Ax: np.ndarray) -> None:
+        """New vectors and matrix values (then OSQP refactorises).
+
+        osqp's ``OSQP.update`` clips the bounds (ours are within +-1e30 already) and keeps a
+        copy of everything for its derivatives (unused here): about 0.07 ms per sample on B1.
+        When the extension's own update methods are there (osqp 1.x), they are called directly.
+        """
+        raw = self._raw_solver
+        if raw is None:
+            self.solver.update(q=q, l=lower, u=upper, Ax=Ax)
+            return
+        raw.update_data_vec(q=q, l=lower, u=upper)
+        raw.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
+
+    @property
+    def _raw_solver(self):
+        raw = getattr(self.solver, "_solver", None)
+        return raw if hasattr(raw, "update_data_vec") and hasattr(raw, "update_data_mat") else None
 
     def _eval_dyn_residual(self, z: np.ndarray, rhs: np.ndarray) -> float:
         """Max violation of the dynamics rows for a primal ``z``."""
