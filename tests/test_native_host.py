@@ -43,6 +43,9 @@ from plant.state import INPUT_NAMES
 # fmi2FreeInstance (FMI 2.0). Either way the instance is left out of the steps.
 # q: instantiate with loggingOn = fmi2False (else fmi2True); d: then call fmi2SetDebugLogging
 # with loggingOn = fmi2True and the single category logStatusError.
+# c: first run a throw-away instance of that FMU through initialisation and STEPS steps (the
+# same settings), free it and instantiate again; the host prints "RECYCLED <fmu index> same=1"
+# when fmi2Instantiate handed back the freed instance (the proxy's recycling), else same=0.
 HOST_C = r"""
 #define _POSIX_C_SOURCE 200809L
 #include <dlfcn.h>
@@ -154,13 +157,37 @@ int main(int argc, char **argv)
                ((GetStr)sym(f->lib, "fmi2GetTypesPlatform"))());
         char name[32];
         snprintf(name, sizeof name, "fmu%d", nfmu);
-        int logging_on = 1, categories = 0;
+        int logging_on = 1, categories = 0, cycle = 0;
         for (int t = 0; t < f->ntokens; ++t) {
             if (strcmp(f->tokens[t], "q") == 0) logging_on = 0;
             if (strcmp(f->tokens[t], "d") == 0) categories = 1;
+            if (strcmp(f->tokens[t], "c") == 0) cycle = 1;
         }
-        f->c = ((Instantiate)sym(f->lib, "fmi2Instantiate"))(name, 1 /* fmi2CoSimulation */, guid, uri, &callbacks,
-                                                              0, logging_on);
+        if (cycle) { /* a throw-away instance that flies STEPS steps and is freed */
+            void *old = ((Instantiate)sym(f->lib, "fmi2Instantiate"))(name, 1, guid, uri, &callbacks, 0, logging_on);
+            if (old == NULL) {
+                printf("FAIL fmi2Instantiate (throw-away) returned NULL\n");
+                return 3;
+            }
+            CHECK(((Setup)sym(f->lib, "fmi2SetupExperiment"))(old, 0, 0.0, 0.0, 0, 0.0), "fmi2SetupExperiment");
+            CHECK(((Mode)sym(f->lib, "fmi2EnterInitializationMode"))(old), "fmi2EnterInitializationMode");
+            for (int t = 0; t < f->ntokens; ++t) {
+                if (f->tokens[t][0] == 'r') {
+                    fmi2ValueReference vr = (fmi2ValueReference)strtoul(f->tokens[t] + 1, NULL, 10);
+                    double v = atof(strchr(f->tokens[t], '=') + 1);
+                    CHECK(((SetReal)sym(f->lib, "fmi2SetReal"))(old, &vr, 1, &v), "fmi2SetReal");
+                }
+            }
+            CHECK(((Mode)sym(f->lib, "fmi2ExitInitializationMode"))(old), "fmi2ExitInitializationMode");
+            for (int k = 0; k < steps; ++k)
+                CHECK(((DoStep)sym(f->lib, "fmi2DoStep"))(old, k * dt, dt, 1), "fmi2DoStep");
+            ((FreeInstance)sym(f->lib, "fmi2FreeInstance"))(old);
+            f->c = ((Instantiate)sym(f->lib, "fmi2Instantiate"))(name, 1, guid, uri, &callbacks, 0, logging_on);
+            printf("RECYCLED %d same=%d\n", nfmu, f->c == old);
+        } else {
+            f->c = ((Instantiate)sym(f->lib, "fmi2Instantiate"))(name, 1 /* fmi2CoSimulation */, guid, uri,
+                                                                  &callbacks, 0, logging_on);
+        }
         if (f->c == NULL) {
             printf("FAIL fmi2Instantiate returned NULL\n");
             return 3;
@@ -343,6 +370,20 @@ def test_controller_steps_in_a_c_host_with_an_empty_environment(
     assert -2.0 * weight < u["F_b_z"] < -0.5 * weight, u  # level flight at 75 m/s: lift about the weight
     assert out[(0, "i", vr["status"])] in (0, 1)  # solved (1: inaccurate, used)
     assert out[(0, "i", vr["qp_iterations"])] > 0
+
+
+def test_a_recycled_controller_in_a_c_host_is_a_fresh_one(fmus: dict[str, Path], host: Path, tmp_path: Path) -> None:
+    """Free a controller after 20 steps, instantiate again: the proxy hands back the same
+    (reset) instance, and it gives the outputs of a fresh process bit for bit."""
+    fmu = fmus["controller"]
+    _native_or_skip(fmu)
+    args, vr, _ = _fmu_args(fmu, tmp_path / "ctrl")
+    args += [f"r{vr['v_b_x']}=75", f"r{vr['p_n_z']}=-1000", f"r{vr['psi']}=0.3"]
+    args += [f"y{vr[n]}" for n in INPUT_NAMES] + [f"i{vr['status']}", f"i{vr['wp_index']}"]
+    fresh = _run(host, args, tmp_path)
+    recycled, stdout = _run_host(host, args + ["c"], tmp_path)
+    assert "RECYCLED 0 same=1" in stdout, stdout
+    assert recycled == fresh
 
 
 def test_controller_and_plant_together_in_one_c_host(fmus: dict[str, Path], host: Path, tmp_path: Path) -> None:
