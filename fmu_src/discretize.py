@@ -124,7 +124,8 @@ def expm_top_rows(T: np.ndarray) -> np.ndarray:
 
 def _add_diagonal(E: np.ndarray, value: float, n: int) -> None:
     """``E[:, i, i] += value`` for i < n, in place."""
-    E.reshape(E.shape[0], -1)[:, :: E.shape[2] + 1][:, :n] += value
+    i = np.arange(n)
+    E[:, i, i] += value
 
 
 class BatchZoh:

@@ -15,7 +15,7 @@ import pytest
 import scipy.linalg as sla
 
 from fmu_src.controller import time_grid
-from fmu_src.discretize import expm_batch, zoh
+from fmu_src.discretize import expm_batch, expm_top_rows, zoh
 from fmu_src.sdc import SdcModel
 from plant.params import AirframeParams
 
@@ -182,6 +182,26 @@ def test_zoh_of_sdc_model_matches_augmented_expm(drag: bool, b_batched: bool) ->
         tol = _tol(_one_norm(M))
         assert _rel(Ad[k], E[:12, :12]) <= tol, k
         assert _rel(Bd[k], E[:12, 12:]) <= tol, k
+
+
+def test_expm_top_rows_matches_scipy_in_any_order() -> None:
+    """The top rows of expm([[F, G], [0, 0]]) for a batch whose norms are not sorted (the
+    function sorts by squarings and puts the results back), a zero matrix among them."""
+    rng = np.random.default_rng(11)
+    n, m = 12, 7
+    norms = np.array([8.0, 0.05, 30.0, 0.0, 2.0, 0.4, 120.0, 1.0])
+    T = np.zeros((len(norms), n, n + m))
+    for k, nk in enumerate(norms):
+        M = _bounded_random(rng, n + m, nk) if nk > 0 else np.zeros((n + m, n + m))
+        T[k] = M[:n]
+    E = expm_top_rows(T)
+    for k in range(len(norms)):
+        M = np.zeros((n + m, n + m))
+        M[:n] = T[k]
+        ref = sla.expm(M)
+        assert _rel(E[k], ref[:n]) <= _tol(_one_norm(M)), k
+        np.testing.assert_array_equal(ref[n:], np.hstack([np.zeros((m, n)), np.eye(m)]))
+    assert expm_top_rows(np.zeros((0, n, n + m))).shape == (0, n, n + m)
 
 
 @pytest.mark.parametrize("a", [-50.0, -1.0, -1e-3, -1e-9, 0.0, 1e-9, 0.7, 5.0])
