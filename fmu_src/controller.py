@@ -184,6 +184,9 @@ class MpcController:
         p = self.airframe
         self.u0 = self.model.u0
         self.u_scale = 0.5 * (p.u_max - p.u_min)
+        self._u_min, self._u_max = p.u_min, p.u_max  # (6,) N, N m: the airframe makes them anew per call
+        # Mass and inertias per input channel: one-step velocity and rate errors -> force and moment.
+        self._dist_scale = np.array([p.mass] * 3 + [p.J_xx, p.J_yy, p.J_zz])
         self.B_scaled = self.model.B * self.u_scale
         self._set_discretisation_grid(self.dt)
         self._B_aff = np.zeros((self.N, N_X, N_U + 1))
@@ -378,7 +381,7 @@ class MpcController:
         """
         t_start = time.perf_counter()
         x = np.asarray(x, float)
-        if x.shape != (N_X,) or not np.all(np.isfinite(x)):
+        if x.shape != (N_X,) or not np.isfinite(x).all():
             res = self._fallback(bad_input=True)
             bad = [] if x.shape != (N_X,) else [i for i in range(N_X) if not np.isfinite(x[i])]
             res.messages.append(
@@ -431,7 +434,7 @@ class MpcController:
                     lin, np.broadcast_to(J_plan[0], (self.N, 3, 3)), np.tile(u_plan[0], (self.N, 1))
                 )
             model_time += time.perf_counter() - t_m
-            e = np.einsum("kij,j->ki", Bd, self.d_hat / self.u_scale) + e_aff
+            e = Bd @ (self.d_hat / self.u_scale) + e_aff
             if self.avoid and obs.count:
                 track = np.stack([J_plan[1:, 1, 2], -J_plan[1:, 0, 2]], axis=1)  # e_z x (R v) = [-v_e, v_n]
                 n, lo = keepout_rows(plan[1:, 0:3], track, obs, o_pred, self.clearance, self.band)
@@ -461,7 +464,7 @@ class MpcController:
             self.plan_p0 = x[POS].copy()
             self.plan_age = 0
             du = qp_res.U[0] * self.u_scale
-            out.u = np.clip(self.u0 + du, self.airframe.u_min, self.airframe.u_max)
+            out.u = np.clip(self.u0 + du, self._u_min, self._u_max)
             x1 = Ad[0] @ x0 + Bd[0] @ (qp_res.U[0] + self.d_hat / self.u_scale) + e_aff[0]
             x1[POS] += x[POS]
             self.x1_pred = x1
@@ -556,8 +559,7 @@ class MpcController:
         if self.x1_pred is None or self.dist_gain <= 0.0:
             return
         err = x - self.x1_pred
-        p = self.airframe
-        acc = np.concatenate([err[VEL] * p.mass, err[RATE] * np.array([p.J_xx, p.J_yy, p.J_zz])]) / self.Ts
+        acc = np.concatenate([err[VEL], err[RATE]]) * self._dist_scale / self.Ts
         self.d_hat = np.clip(self.d_hat + self.dist_gain * acc, -0.5 * self.u_scale, 0.5 * self.u_scale)
         self.x1_pred = None
 
