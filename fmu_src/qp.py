@@ -273,8 +273,14 @@ class LtvMpcQp:
             verbose=False,
             warm_starting=True,
             polishing=False,
-            eps_abs=1e-3,
-            eps_rel=1e-3,
+            # Tolerances of the equilibrated problem. 2e-3 against OSQP's default 1e-3: on B1 the
+            # median solve takes 10 iterations instead of 20 (0.51 against 0.95 ms) and the closed
+            # loops do not change (B1 minimum separation 164.8 against 164.9 m; the 15 encounter
+            # scenarios pass with 164.3-165.0 m against 164.4-165.0 m, the same waypoints and
+            # speed deviations within 0.1 percentage points). The first input is re-solved every
+            # sample, so the slack in a single solve does not accumulate.
+            eps_abs=2e-3,
+            eps_rel=2e-3,
             max_iter=400,
             adaptive_rho=True,
             # A fixed adaptation interval: the default (0) times the iterations, which makes
