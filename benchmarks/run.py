@@ -242,23 +242,38 @@ class Trace:
         return b1.path_quality(self.t, self.x[:, 0:3], np.linalg.norm(self.x[:, 3:6], axis=1))
 
 
-def library_closed_loop(duration: float, **overrides) -> Trace:
-    """B1 with the controller as a library call and the Python plant (Gauss-Seidel, as the master)."""
-    ctrl = MpcController.from_parameters(b1.controller_parameters(**overrides))
+def _fly_b1(duration: float, sample) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """B1's closed loop with the Python plant (Gauss-Seidel, as the master).
+
+    ``sample(t, x, slots)`` returns the command (6,) and a tuple of numbers to record.
+    Returns the times (n + 1,), the states (n + 1, 12) and the records (n, len(tuple)).
+    """
     plant = RigidBodyPlant(AirframeParams(), b1.initial_state())
     n = int(round(duration / b1.PERIOD))
     xs = np.empty((n + 1, 12))
-    rec = np.empty((n, 6))
+    rec: list[tuple] = []
     for k in range(n + 1):
         t = k * b1.PERIOD
         x = plant.x
         xs[k] = x
         if k == n:
             break
-        r = ctrl.step(t, x, b1.slots(t, x[0:3]))
-        rec[k] = (r.step_time, r.model_time, r.update_time, r.solve_time, r.iterations, r.status)
-        plant.step(r.u, b1.PERIOD)
-    return Trace(np.arange(n + 1) * b1.PERIOD, xs, *rec.T)
+        u, numbers = sample(t, x, b1.slots(t, x[0:3]))
+        rec.append(numbers)
+        plant.step(u, b1.PERIOD)
+    return np.arange(n + 1) * b1.PERIOD, xs, np.array(rec, float).reshape(n, -1)
+
+
+def library_closed_loop(duration: float, **overrides) -> Trace:
+    """B1 with the controller as a library call."""
+    ctrl = MpcController.from_parameters(b1.controller_parameters(**overrides))
+
+    def sample(t, x, slots):
+        r = ctrl.step(t, x, slots)
+        return r.u, (r.step_time, r.model_time, r.update_time, r.solve_time, r.iterations, r.status)
+
+    t, xs, rec = _fly_b1(duration, sample)
+    return Trace(t, xs, *rec.T)
 
 
 def fmu_closed_loop(duration: float, controller_fmu: Path) -> Trace:
@@ -269,34 +284,27 @@ def fmu_closed_loop(duration: float, controller_fmu: Path) -> Trace:
     from orchestrator.master import OBSTACLE_INPUTS, FmuComponent
 
     comp = FmuComponent(controller_fmu, "b1_controller", b1.controller_parameters(), CONTROLLER_VARIABLES)
+    names = list(STATE_NAMES) + list(OBSTACLE_INPUTS)
+    out = comp.outputs
+    i_u = [out.index(n) for n in INPUT_NAMES]
+    i_st, i_qp = out.index("step_time"), out.index("qp_solve_time")
+    i_it, i_status = out.index("qp_iterations"), out.index("status")
+
+    def sample(t, x, slots):
+        t0 = time.perf_counter()
+        comp.set_inputs(names, np.concatenate([x, slots.ravel()]), t)
+        t1 = time.perf_counter()
+        comp.do_step(t, b1.PERIOD)
+        t2 = time.perf_counter()
+        y = comp.get_outputs(t + b1.PERIOD)
+        t3 = time.perf_counter()
+        return y[i_u], (t2 - t1, (t1 - t0) + (t3 - t2), y[i_st], y[i_qp], y[i_it], y[i_status])
+
     try:
-        plant = RigidBodyPlant(AirframeParams(), b1.initial_state())
-        names = list(STATE_NAMES) + list(OBSTACLE_INPUTS)
-        out = comp.outputs
-        i_u = [out.index(n) for n in INPUT_NAMES]
-        i_st, i_qp = out.index("step_time"), out.index("qp_solve_time")
-        i_it, i_status = out.index("qp_iterations"), out.index("status")
-        n = int(round(duration / b1.PERIOD))
-        xs = np.empty((n + 1, 12))
-        rec = np.empty((n, 6))
-        for k in range(n + 1):
-            t = k * b1.PERIOD
-            x = plant.x
-            xs[k] = x
-            if k == n:
-                break
-            t0 = time.perf_counter()
-            comp.set_inputs(names, np.concatenate([x, b1.slots(t, x[0:3]).ravel()]), t)
-            t1 = time.perf_counter()
-            comp.do_step(t, b1.PERIOD)
-            t2 = time.perf_counter()
-            y = comp.get_outputs(t + b1.PERIOD)
-            t3 = time.perf_counter()
-            rec[k] = (t2 - t1, (t1 - t0) + (t3 - t2), y[i_st], y[i_qp], y[i_it], y[i_status])
-            plant.step(y[i_u], b1.PERIOD)
+        t, xs, rec = _fly_b1(duration, sample)
     finally:
         comp.close()
-    tr = Trace(np.arange(n + 1) * b1.PERIOD, xs, step=rec[:, 0], solve=rec[:, 3], iterations=rec[:, 4])
+    tr = Trace(t, xs, step=rec[:, 0], solve=rec[:, 3], iterations=rec[:, 4])
     tr.status = rec[:, 5]
     tr.extra = {"exchange": rec[:, 1], "inner_step": rec[:, 2]}
     return tr
@@ -542,26 +550,19 @@ def peer_closed_loop(duration: float, options) -> tuple[dict, Trace]:
     from peer_ipopt import IpoptPeer
 
     peer = IpoptPeer(b1.controller_parameters(), options)
-    plant = RigidBodyPlant(AirframeParams(), b1.initial_state())
-    n = int(round(duration / b1.PERIOD))
-    xs = np.empty((n + 1, 12))
-    rec = np.empty((n, 4))
-    for k in range(n + 1):
-        t = k * b1.PERIOD
-        x = plant.x
-        xs[k] = x
-        if k == n:
-            break
-        r = peer.step(t, x, b1.slots(t, x[0:3]))
-        rec[k] = (r.step_time, r.solve_time, r.iterations, r.success)
-        plant.step(r.u, b1.PERIOD)
-    tr = Trace(np.arange(n + 1) * b1.PERIOD, xs, step=rec[:, 0], solve=rec[:, 1], iterations=rec[:, 2])
+
+    def sample(t, x, slots):
+        r = peer.step(t, x, slots)
+        return r.u, (r.step_time, r.solve_time, r.iterations, r.success)
+
+    t, xs, rec = _fly_b1(duration, sample)
+    tr = Trace(t, xs, step=rec[:, 0], solve=rec[:, 1], iterations=rec[:, 2])
     s = slice(1, None)
     return {
         "step_ms": stats(rec[s, 0], 1e3),
         "ipopt_ms": stats(rec[s, 1], 1e3),
         "iterations": stats(rec[s, 2]),
-        "failures": int(n - rec[:, 3].sum()),
+        "failures": int(len(rec) - rec[:, 3].sum()),
         "quality": tr.quality(),
     }, tr
 
