@@ -19,10 +19,14 @@ right; the plan can then never stall on the centreline.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from fmu_src.variables import MAX_OBSTACLES
+
+if TYPE_CHECKING:
+    from fmu_src.kernels import Kernels
 
 #: Columns of the obstacle array: active, kind, p_n (3), v_n (3), radius.
 N_OBS_FIELDS = 9
@@ -117,6 +121,7 @@ def keepout_rows(
     o_pred: np.ndarray,
     clearance: float,
     band: float,
+    kernels: Kernels | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Linearised keep-out half-spaces at every node.
 
@@ -132,6 +137,8 @@ def keepout_rows(
         Safety distance plus margin, m.
     band : float
         Right-of-way band as a fraction of the keep-out radius.
+    kernels : fmu_src.kernels.Kernels, optional
+        Compute the same rows in C.
 
     Returns
     -------
@@ -139,6 +146,8 @@ def keepout_rows(
     lower : numpy.ndarray, shape (N, K)
         ``n' p >= lower``.
     """
+    if kernels is not None:
+        return kernels.keepout_rows(p_lin, track_n, obs.cylinder, obs.radius, o_pred, clearance, band)
     d = p_lin[:, None, :] - o_pred
     if obs.cylinder.any():
         d[:, obs.cylinder, 2] = 0.0

@@ -20,6 +20,12 @@ site-packages) in the process. Without a C compiler, Python headers or a shared 
 the step is skipped with a :class:`NativeHostWarning`, and the FMU still works in Python
 hosts such as fmpy. See ``docs/fmu_in_other_tools.md``.
 
+The kernels step (controller FMU): ``fmu_src/native/mpc_kernels.c`` (the SDC matrices, the
+zero-order hold and the keep-out rows, see :mod:`fmu_src.kernels`) is compiled into
+``binaries/<platform>/uavmpc_kernels.so``, which the controller loads with ctypes. Without a
+C compiler it is left out with a :class:`KernelsWarning` and the controller computes the
+same with numpy, more slowly.
+
 Examples
 --------
 >>> from pathlib import Path
@@ -54,6 +60,8 @@ from pathlib import Path
 
 import fmu_src
 import plant
+from fmu_src import kernels
+from fmu_src.kernels import KernelError, find_c_compiler
 from fmu_src.model_description import complete_model_description
 from fmu_src.variables import (
     CONTROLLER_VARIABLES,
@@ -76,7 +84,7 @@ RUNTIME_REQUIREMENTS = ("numpy>=1.24", "scipy>=1.10", "osqp>=1.0")
 #: The C source of the native-host proxy, relative to the ``fmu_src`` package.
 NATIVE_PROXY_SOURCE = "native/pythonfmu_proxy.c"
 
-#: Modes of the native-host step: try and warn on failure, fail the build, or leave it out.
+#: Modes of the native-host and kernels steps: try and warn on failure, fail the build, or leave it out.
 NATIVE_HOST_MODES = ("auto", "require", "off")
 
 #: FMI 2.0 platform folder of the Linux x86-64 binary (the one pythonfmu ships).
@@ -92,6 +100,10 @@ class BuildError(RuntimeError):
 
 class NativeHostWarning(UserWarning):
     """The native-host step was skipped: the FMU then loads in Python hosts (fmpy) only."""
+
+
+class KernelsWarning(UserWarning):
+    """The kernels step was skipped: the controller FMU then computes with numpy (slower, the same)."""
 
 
 @dataclass(frozen=True)
@@ -364,18 +376,6 @@ def python_environment() -> dict:
     }
 
 
-def find_c_compiler() -> list[str] | None:
-    """The C compiler command: ``$CC`` if set and found, else the first of cc, gcc, clang on PATH."""
-    env_cc = shlex.split(os.environ.get("CC", ""))
-    if env_cc and shutil.which(env_cc[0]):
-        return [shutil.which(env_cc[0]) or env_cc[0], *env_cc[1:]]
-    for name in ("cc", "gcc", "clang"):
-        found = shutil.which(name)
-        if found:
-            return [found]
-    return None
-
-
 def _c_string(text: str) -> str:
     """A C string literal of ``text`` (UTF-8 bytes; quotes, backslashes and non-ASCII escaped)."""
     out = []
@@ -391,12 +391,13 @@ def _c_string(text: str) -> str:
 
 @dataclass(frozen=True)
 class NativeHostResult:
-    """Outcome of the native-host step for one FMU.
+    """Outcome of the native-host step or the kernels step for one FMU.
 
     Attributes
     ----------
-    status : {"proxy", "skipped"}
-        ``proxy``: the FMU's Linux binary is the proxy; ``skipped``: pythonfmu's binary as built.
+    status : {"proxy", "compiled", "skipped"}
+        ``proxy``: the FMU's Linux binary is the proxy; ``compiled``: the kernels are in the
+        FMU; ``skipped``: left out (pythonfmu's binary as built; numpy arithmetic).
     reason : str
         Why it was skipped ("" for ``proxy``).
     files : dict of str to bytes
@@ -514,6 +515,32 @@ def native_host_step(fmu_path: Path, model_name: str, env: dict) -> NativeHostRe
     )
 
 
+def kernels_step() -> NativeHostResult:
+    """Compile the controller's kernels (:mod:`fmu_src.kernels`) for this platform.
+
+    Returns
+    -------
+    NativeHostResult
+        With ``status == "compiled"``, ``files`` holds ``binaries/<platform>/uavmpc_kernels.<ext>``;
+        otherwise ``status == "skipped"`` and ``reason`` says why. Nothing raises.
+    """
+    plat = kernels.fmi_platform()
+    if plat is None:
+        return NativeHostResult("skipped", f"no FMI platform folder for {sys.platform}")
+    cc = find_c_compiler()
+    if cc is None:
+        return NativeHostResult("skipped", "no C compiler found (set CC, or install cc, gcc or clang)")
+    with tempfile.TemporaryDirectory(prefix="uav_fmu_kernels_") as tmp:
+        out = kernels.fmu_library(Path(tmp))
+        try:
+            kernels.compile_library(out, cc)
+            kernels.Kernels(out)  # loads, and has this source's ABI
+        except KernelError as e:
+            return NativeHostResult("skipped", str(e), compiler=shlex.join(cc))
+        member = f"binaries/{plat}/{out.name}"
+        return NativeHostResult("compiled", files={member: out.read_bytes()}, compiler=shlex.join(cc))
+
+
 # --- build --------------------------------------------------------------------------------
 
 
@@ -555,6 +582,7 @@ def _build_one(
     tmp: Path,
     native_host: str = "auto",
     nn_weights: Path | None = None,
+    kernels_mode: str = "auto",
 ) -> Path:
     """Build one FMU from the staged package copies ``project`` and move it into ``out_dir``."""
     from pythonfmu import FmuBuilder
@@ -581,6 +609,19 @@ def _build_one(
                     "hosts such as fmpy, but not in a C/C++ FMI host (see docs/fmu_in_other_tools.md)."
                 )
                 warnings.warn(message, NativeHostWarning, stacklevel=2)
+        compiled = NativeHostResult("skipped", "not used by this FMU")
+        if spec.key == "controller":
+            compiled = NativeHostResult("skipped", "disabled (kernels='off')")
+            if kernels_mode != "off":
+                compiled = kernels_step()
+            if compiled.status != "compiled" and kernels_mode == "require":
+                raise BuildError(f"{spec.fmu_name}: the kernels are required but not compiled: {compiled.reason}")
+            if compiled.status != "compiled" and kernels_mode == "auto":
+                message = (
+                    f"{spec.fmu_name}: kernels step skipped: {compiled.reason}. The controller computes "
+                    "the same with numpy, more slowly."
+                )
+                warnings.warn(message, KernelsWarning, stacklevel=2)
         info = {
             "fmu": spec.model_name,
             "source_sha256": digest,
@@ -589,6 +630,7 @@ def _build_one(
             "python": sys.version.split()[0],
             "built_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "native_host": native.record(),
+            "kernels": compiled.record(),
         }
         extra_nn = {}
         if nn_weights is not None and spec.key == "controller":
@@ -607,6 +649,7 @@ def _build_one(
                 REQUIREMENTS: ("\n".join(RUNTIME_REQUIREMENTS) + "\n").encode("utf-8"),
                 PYTHON_ENV: json.dumps(env, indent=2).encode("utf-8"),
                 **native.files,
+                **compiled.files,
                 **extra_nn,
             },
         )
@@ -643,6 +686,7 @@ def build_fmus(
     *,
     native_host: str = "auto",
     nn_weights: Path | None = None,
+    kernels: str = "auto",
 ) -> dict[str, Path]:
     """Build FMUs into ``out_dir``.
 
@@ -660,6 +704,11 @@ def build_fmus(
         Neural-network weights (``.npz``) for the controller's ``prediction_model`` 1 or 2,
         written to ``resources/nn_weights.npz``; without them the controller uses the
         project's shipped default weights. They are checked (layout, fields) first.
+    kernels : {"auto", "require", "off"}
+        The controller's compiled kernels (:mod:`fmu_src.kernels`): ``auto`` compiles them
+        when a C compiler is there and otherwise warns (:class:`KernelsWarning`) and the
+        controller uses numpy; ``require`` raises :class:`BuildError` instead; ``off`` leaves
+        them out.
 
     Returns
     -------
@@ -670,11 +719,14 @@ def build_fmus(
     ------
     BuildError
         A source is missing, pythonfmu failed, the result does not validate, or the
-        native-host step failed with ``native_host="require"``.
+        native-host step failed with ``native_host="require"``, or the kernels with
+        ``kernels="require"``.
     """
     out_dir = Path(out_dir)
     if native_host not in NATIVE_HOST_MODES:
         raise BuildError(f"native_host = {native_host!r}; choose from {list(NATIVE_HOST_MODES)}")
+    if kernels not in NATIVE_HOST_MODES:
+        raise BuildError(f"kernels = {kernels!r}; choose from {list(NATIVE_HOST_MODES)}")
     check_sources(which)
     if nn_weights is not None:
         from fmu_src.nn import NnModel, NnWeightsError
@@ -689,7 +741,9 @@ def build_fmus(
         stage = Path(tmp) / "src"
         stage.mkdir()
         project = _stage_sources(stage)
-        return {key: _build_one(SPECS[key], out_dir, project, Path(tmp), native_host, nn_weights) for key in which}
+        return {
+            key: _build_one(SPECS[key], out_dir, project, Path(tmp), native_host, nn_weights, kernels) for key in which
+        }
 
 
 # --- CLI ----------------------------------------------------------------------------------
@@ -726,6 +780,15 @@ def make_parser(prog: str = "build_fmu.py") -> argparse.ArgumentParser:
         help="Linux: compile a small proxy (system C compiler) so that C/C++ FMI hosts load the FMU with "
         "the build Python; 'auto' warns and skips it when no compiler, Python headers or shared libpython "
         "is found, 'require' fails the build instead, 'off' leaves it out (default: %(default)s)",
+    )
+    p.add_argument(
+        "--kernels",
+        choices=NATIVE_HOST_MODES,
+        default="auto",
+        help="compile the controller's kernels (SDC matrices, ZOH, keep-out rows; system C compiler) into the "
+        "controller FMU; 'auto' warns and leaves them out when no compiler is found (the controller then "
+        "computes the same with numpy, more slowly), 'require' fails the build instead, 'off' leaves them out "
+        "(default: %(default)s)",
     )
     p.add_argument(
         "--nn",
@@ -777,9 +840,10 @@ def main(argv: Sequence[str] | None = None, prog: str = "build_fmu.py") -> int:
                 print(f"{out / SPECS[k].fmu_name}: up to date (use --force to rebuild)")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", NativeHostWarning)
-            built = build_fmus(out, todo, native_host=args.native_host, nn_weights=args.nn)
+            warnings.simplefilter("always", KernelsWarning)
+            built = build_fmus(out, todo, native_host=args.native_host, nn_weights=args.nn, kernels=args.kernels)
         for w in caught:
-            if issubclass(w.category, NativeHostWarning):
+            if issubclass(w.category, (NativeHostWarning, KernelsWarning)):
                 print(f"{prog}: warning: {w.message}", file=sys.stderr)
             else:
                 warnings.showwarning(w.message, w.category, w.filename, w.lineno)

@@ -34,6 +34,8 @@ import numpy as np
 from fmu_src.avoidance import keepout_rows, parse_obstacles, separation
 from fmu_src.discretize import BatchZoh
 from fmu_src.guidance import GuidanceConfig, WaypointGuidance, wrap_angle
+from fmu_src.kernels import Kernels
+from fmu_src.kernels import default as default_kernels
 from fmu_src.nn import NnModel, sdc_xdot
 from fmu_src.qp import LtvMpcQp
 from fmu_src.sdc import SdcModel, position_attitude_jacobian
@@ -135,8 +137,12 @@ class MpcController:
     Build it with :meth:`from_parameters` (FMU parameter names and values).
     """
 
-    def __init__(self, values: dict[str, float | int | bool], nn: NnModel | None = None) -> None:
+    def __init__(
+        self, values: dict[str, float | int | bool], nn: NnModel | None = None, kernels: Kernels | None | str = "auto"
+    ) -> None:
         self.values = dict(values)
+        # Compiled kernels for the SDC matrices, the ZOH and the keep-out rows; numpy if None.
+        self.kernels = default_kernels() if isinstance(kernels, str) and kernels == "auto" else kernels
         v = self.values
         try:
             self.airframe = AirframeParams(**{k: float(v[k]) for k in _AIRFRAME_FIELDS})
@@ -154,6 +160,8 @@ class MpcController:
         # The residual network was trained on top of the SDC model without drag.
         drag = bool(v["model_drag"]) if self.nn is None else False
         self.model = SdcModel(self.airframe, drag=drag)
+        a = self.airframe
+        self._sdc_par = np.array([a.mass, a.g, a.rho, a.CdA_x, a.CdA_y, a.CdA_z, a.J_xx, a.J_yy, a.J_zz])
         self.speed_cmd = float(v["speed_cmd"])
         self.dist_gain = float(v["disturbance_gain"])
         n_wp = int(v["wp_count"])
@@ -237,11 +245,15 @@ class MpcController:
 
     # --- construction -----------------------------------------------------------------------
     @classmethod
-    def from_parameters(cls, values: dict[str, float | int | bool], nn: NnModel | None = None) -> MpcController:
+    def from_parameters(
+        cls, values: dict[str, float | int | bool], nn: NnModel | None = None, kernels: Kernels | None | str = "auto"
+    ) -> MpcController:
         """Validate FMU parameter values against the variable table and build the controller.
 
         Missing names take the table's start value. ``nn`` is the network model, needed
         when ``prediction_model`` is 1 (a ``"full"`` network) or 2 (a ``"residual"`` one).
+        ``kernels``: :class:`fmu_src.kernels.Kernels` to use, None for numpy only, or
+        ``"auto"`` for :func:`fmu_src.kernels.default`.
 
         Raises
         ------
@@ -268,7 +280,7 @@ class MpcController:
                 raise ConfigError(f"{name} = {value!r}: must be an integer")
         if int(full["wp_count"]) > MAX_WAYPOINTS:
             raise ConfigError(f"wp_count = {full['wp_count']}: at most {MAX_WAYPOINTS} waypoints")
-        return cls(full, nn)
+        return cls(full, nn, kernels)
 
     #: Network kind each prediction model needs.
     _NN_KIND = {1: "full", 2: "residual"}
@@ -422,7 +434,7 @@ class MpcController:
             else:
                 plan = warm_X
             t_m = time.perf_counter()
-            J_plan = position_attitude_jacobian(plan)  # (N+1, 3, 3): coupling and track directions
+            J_plan = self._jacobian(plan)  # (N+1, 3, 3): coupling and track directions
             u_plan = self.u0 + (
                 np.tile(self.u_trim - self.u0, (self.N, 1)) if warm_U is None else warm_U * self.u_scale
             )
@@ -437,7 +449,7 @@ class MpcController:
             e = Bd @ (self.d_hat / self.u_scale) + e_aff
             if self.avoid and obs.count:
                 track = np.stack([J_plan[1:, 1, 2], -J_plan[1:, 0, 2]], axis=1)  # e_z x (R v) = [-v_e, v_n]
-                n, lo = keepout_rows(plan[1:, 0:3], track, obs, o_pred, self.clearance, self.band)
+                n, lo = keepout_rows(plan[1:, 0:3], track, obs, o_pred, self.clearance, self.band, self.kernels)
                 normals, lower = self._no_keepout[0].copy(), self._no_keepout[1].copy()
                 normals[:, obs.slot], lower[:, obs.slot] = n, lo
                 self.qp.set_keepout(normals, lower)
@@ -495,8 +507,20 @@ class MpcController:
         zoh_x_scale = np.array([1.0] * 6 + [1.0 / 30.0] * 6)
         zoh_u_scale = np.array([1.0, 1.0, 0.1, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0, 1.0 / 30.0])
         # The inputs, plus the affine column (coupling, NN) as a 7th input held at 1.
-        self._zoh = BatchZoh(dt, N_X, N_U + 1, zoh_x_scale, zoh_u_scale)
-        self._zoh_plain = BatchZoh(dt, N_X, N_U, zoh_x_scale, zoh_u_scale[:N_U])
+        self._zoh = BatchZoh(dt, N_X, N_U + 1, zoh_x_scale, zoh_u_scale, self.kernels)
+        self._zoh_plain = BatchZoh(dt, N_X, N_U, zoh_x_scale, zoh_u_scale[:N_U], self.kernels)
+
+    def _sdc_matrices(self, lin: np.ndarray) -> np.ndarray:
+        """``A_c`` (N, 12, 12) of the SDC model at the states ``lin`` (N, 12), compiled if available."""
+        if self.kernels is None:
+            return self.model.A(lin)
+        return self.kernels.sdc_a(lin, self._sdc_par, self.model.drag)
+
+    def _jacobian(self, x: np.ndarray) -> np.ndarray:
+        """:func:`fmu_src.sdc.position_attitude_jacobian` (K, 3, 3) at states (K, 12), compiled if available."""
+        if self.kernels is None:
+            return position_attitude_jacobian(x)
+        return self.kernels.position_attitude_jacobian(x)
 
     def _discretise(
         self, lin: np.ndarray, Jp: np.ndarray, u_lin: np.ndarray | None = None
@@ -509,7 +533,7 @@ class MpcController:
         its own back-propagated Jacobians and the rows of ``v_b'`` and ``omega_b'`` become
         (full) or gain (residual) that linearisation; the kinematic rows stay the SDC blocks.
         """
-        A = self.model.A(lin)
+        A = self._sdc_matrices(lin)
         if not self.coupling and self.nn is None:
             Ad, Bd = self._zoh_plain(A, self.B_scaled)
             return Ad, Bd, np.zeros((self.N, N_X))

@@ -14,8 +14,12 @@ arithmetic of a full product (0.4 for the controller's 12 states and 7 inputs).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from fmu_src.kernels import Kernels
 
 # Taylor coefficients 1/k!, k = 0..12.
 _TAYLOR = tuple(1.0 / math.factorial(k) for k in range(13))
@@ -143,15 +147,27 @@ class BatchZoh:
         Diagonal similarity ``x = D_x x~``, ``u = D_u u~`` applied before the exponential
         and undone after it. It changes nothing mathematically; balancing the blocks
         lowers the norm and so the number of squarings.
+    kernels : fmu_src.kernels.Kernels, optional
+        Compiled kernels: the same computation in C (same scaling, polynomial and
+        squarings), which is faster at small sizes. numpy if None.
     """
 
     def __init__(
-        self, dt: np.ndarray, n: int, m: int, x_scale: np.ndarray | None = None, u_scale: np.ndarray | None = None
+        self,
+        dt: np.ndarray,
+        n: int,
+        m: int,
+        x_scale: np.ndarray | None = None,
+        u_scale: np.ndarray | None = None,
+        kernels: Kernels | None = None,
     ) -> None:
-        dt = np.asarray(dt, float)[:, None, None]
+        self._dt = np.ascontiguousarray(dt, dtype=float)
+        dt = self._dt[:, None, None]
         dx = np.ones(n) if x_scale is None else np.asarray(x_scale, float)
         du = np.ones(m) if u_scale is None else np.asarray(u_scale, float)
         self.n, self.m = n, m
+        self._dx, self._du = dx, du
+        self.kernels = kernels if kernels is not None and max(n, m) <= 16 else None
         self._in_A = dt * (dx[None, None, :] / dx[None, :, None])  # (K, n, n)
         self._in_B = dt * (du[None, None, :] / dx[None, :, None])  # (K, n, m)
         self._out_A = dx[:, None] / dx[None, :]  # (n, n)
@@ -171,6 +187,8 @@ class BatchZoh:
         Ad : numpy.ndarray, shape (K, n, n)
         Bd : numpy.ndarray, shape (K, n, m)
         """
+        if self.kernels is not None:
+            return self.kernels.zoh(A, B, self._dt, self._dx, self._du)
         n, T = self.n, self._T
         np.multiply(A, self._in_A, out=T[:, :, :n])
         np.multiply(B, self._in_B, out=T[:, :, n:])

@@ -39,6 +39,7 @@ from pythonfmu import Fmi2Slave
 from pythonfmu.enums import Fmi2Status
 
 from fmu_src.controller import ConfigError, MpcController
+from fmu_src.kernels import Kernels, from_fmu
 from fmu_src.model_description import register_table
 from fmu_src.nn import NnModel, NnWeightsError, load_default
 from fmu_src.variables import (
@@ -96,6 +97,8 @@ class UavMpcController(Fmi2Slave):
             raise RuntimeError("controller outputs of the variable table do not match the adapter")
         self._ctrl: MpcController | None = None
         self._nn: NnModel | None = None
+        self._kernels: Kernels | None = None
+        self._kernels_loaded = False
         self._t_start = 0.0
         self._k_next = 0  # index of the next sample time t_start + k Ts
         self._applied: dict[str, Any] = {}  # tunable values the controller was built with
@@ -122,7 +125,7 @@ class UavMpcController(Fmi2Slave):
         """
         try:
             self._nn = self._load_nn()
-            self._ctrl = MpcController.from_parameters(self._parameters(), self._nn)
+            self._ctrl = MpcController.from_parameters(self._parameters(), self._nn, self._load_kernels())
         except (ConfigError, NnWeightsError) as e:
             self.log(f"invalid parameter: {e}", Fmi2Status.error)
             raise
@@ -140,6 +143,14 @@ class UavMpcController(Fmi2Slave):
             return None
         own = Path(self.resources or ".") / NN_WEIGHTS_RESOURCE
         return NnModel.load(own) if own.is_file() else load_default()
+
+    def _load_kernels(self) -> Kernels | None:
+        """The compiled kernels this FMU ships for the platform (numpy if none), loaded once."""
+        if not self._kernels_loaded:
+            self._kernels, why = from_fmu(self.resources)
+            self._kernels_loaded = True
+            self.log(f"controller arithmetic: {why}", Fmi2Status.ok)
+        return self._kernels
 
     @property
     def _period(self) -> float:
@@ -218,7 +229,7 @@ class UavMpcController(Fmi2Slave):
         if not changed:
             return
         try:
-            new = MpcController.from_parameters(self._parameters(), self._nn)
+            new = MpcController.from_parameters(self._parameters(), self._nn, self._load_kernels())
         except ConfigError as e:
             old = ", ".join(f"{n} = {self._applied[n]!r}" for n in changed)
             self.log(f"rejected new value(s) of {changed}: {e}; keeping {old}", Fmi2Status.warning)
@@ -254,6 +265,7 @@ class UavMpcController(Fmi2Slave):
             return
         applied = dict(state["applied"])
         if self._ctrl is None or applied != self._applied:
-            self._ctrl = MpcController.from_parameters({**self._parameters(), **applied})
+            nn = self._nn if self._nn is not None else self._load_nn()
+            self._ctrl = MpcController.from_parameters({**self._parameters(), **applied}, nn, self._load_kernels())
         self._applied = applied
         self._ctrl.set_state(state["controller"])

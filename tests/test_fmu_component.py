@@ -322,3 +322,35 @@ def test_fmutool_check_is_clean(fmus, key):
     assert out.returncode == 0, text
     assert "compliant with FMI-2.0" in text and "No semantic error" in text, text
     assert "ERROR" not in text.replace("No semantic error", ""), text
+
+
+def test_the_controller_fmu_ships_its_kernels_and_flies_the_same_without_them(fmus, monkeypatch):
+    """The compiled kernels are in the FMU and used; UAVMPC_KERNELS=off gives the same outputs."""
+    import zipfile
+
+    from fmu_src import build, kernels
+
+    info = build.read_build_info(fmus["controller"])["kernels"]
+    if kernels.find_c_compiler() is None:
+        assert info["status"] == "skipped" and "no C compiler" in info["reason"]
+        pytest.skip("no C compiler: the FMU was built without kernels (numpy; checked above)")
+    assert info["status"] == "compiled", info
+    member = f"binaries/{kernels.fmi_platform()}/{kernels.FMU_BASENAME}{kernels.shared_library_suffix()}"
+    with zipfile.ZipFile(fmus["controller"]) as z:
+        assert member in z.namelist()
+    runs = []
+    for env in ("", "off"):
+        monkeypatch.setenv(kernels.ENV_VAR, env)
+        c, p = _pair(fmus, f"kern{env}")
+        try:
+            runs.append(_ignore_times(c, _loop(c, p, 0, 150)))
+            said = [r.message for r in c.log if "controller arithmetic" in r.message]
+            assert len(said) == 1, said
+            if env == "off":
+                assert "UAVMPC_KERNELS=off: numpy only" in said[0]
+            else:
+                assert "compiled kernels" in said[0] and member.split("/")[-1] in said[0]
+        finally:
+            c.close()
+            p.close()
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-6, atol=1e-6)

@@ -646,3 +646,22 @@ def test_build_without_a_c_compiler_warns_and_still_works_in_fmpy(
     assert build.read_build_info(off)["native_host"]["status"] == "skipped"
     with pytest.raises(build.BuildError, match="native_host = 'sometimes'"):
         build.build_fmus(tmp_path, which=("plant",), native_host="sometimes")
+
+
+def test_controller_build_without_a_c_compiler_leaves_the_kernels_out_with_a_warning(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setattr(build, "find_c_compiler", lambda: None)
+    with pytest.warns(build.KernelsWarning, match="kernels step skipped: no C compiler.*numpy"):
+        with pytest.warns(build.NativeHostWarning):
+            fmu = build.build_fmus(tmp_path, which=("controller",))["controller"]
+    info = build.read_build_info(fmu)["kernels"]
+    assert info["status"] == "skipped" and "no C compiler" in info["reason"]
+    with zipfile.ZipFile(fmu) as z:
+        assert not [n for n in z.namelist() if "uavmpc_kernels" in n]
+    with pytest.raises(build.BuildError, match="kernels are required but not compiled: no C compiler"):
+        build.build_fmus(tmp_path / "strict", which=("controller",), native_host="off", kernels="require")
+    with pytest.raises(build.BuildError, match="kernels = 'maybe'"):
+        build.build_fmus(tmp_path, which=("controller",), kernels="maybe")
+    assert build.main(["--out", str(tmp_path / "cli"), "--only", "controller", "--kernels", "off"]) == 0
+    assert build.read_build_info(tmp_path / "cli" / fmu.name)["kernels"]["reason"] == "disabled (kernels='off')"
