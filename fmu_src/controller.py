@@ -49,6 +49,7 @@ _AIRFRAME_FIELDS = tuple(AirframeParams.__dataclass_fields__)
 
 STATUS_SOLVED, STATUS_INACCURATE, STATUS_PLAN, STATUS_TRIM, STATUS_BAD_INPUT_PLAN, STATUS_BAD_INPUT_TRIM = range(6)
 assert len(STATUS_CODES) == 6
+_FLIP = np.array([1.0, -1.0])
 
 
 class ConfigError(ValueError):
@@ -184,9 +185,13 @@ class MpcController:
         self._tau_all = np.concatenate([[0.0], self.tau])
         # Shift of the plan by one sample on the (non-uniform) grid: interpolation weights.
         t_new = np.minimum(self._tau_all + self.Ts, self._tau_all[-1])
-        self._sh_i = np.clip(np.searchsorted(self._tau_all, t_new, side="right") - 1, 0, self.N - 1)
-        span = self._tau_all[self._sh_i + 1] - self._tau_all[self._sh_i]
-        self._sh_w = np.clip((t_new - self._tau_all[self._sh_i]) / span, 0.0, 1.0)
+        sh_i = np.clip(np.searchsorted(self._tau_all, t_new, side="right") - 1, 0, self.N - 1)
+        sh_w = np.clip((t_new - self._tau_all[sh_i]) / (self._tau_all[sh_i + 1] - self._tau_all[sh_i]), 0.0, 1.0)
+        # As one matrix (N+1, N+1): shifted plan = S @ plan.
+        self._sh_S = np.zeros((self.N + 1, self.N + 1))
+        rows = np.arange(self.N + 1)
+        np.add.at(self._sh_S, (rows, sh_i), 1.0 - sh_w)
+        np.add.at(self._sh_S, (rows, sh_i + 1), sh_w)
         self._sh_u = np.clip(np.searchsorted(self._tau_all, t_new[:-1] + 1e-12, side="right") - 1, 0, self.N - 1)
 
         p = self.airframe
@@ -448,7 +453,7 @@ class MpcController:
             model_time += time.perf_counter() - t_m
             e = Bd @ (self.d_hat / self.u_scale) + e_aff
             if self.avoid and obs.count:
-                track = np.stack([J_plan[1:, 1, 2], -J_plan[1:, 0, 2]], axis=1)  # e_z x (R v) = [-v_e, v_n]
+                track = J_plan[1:, 1::-1, 2] * _FLIP  # [v_n, v_e] from e_z x (R v) = [-v_e, v_n]
                 n, lo = keepout_rows(plan[1:, 0:3], track, obs, o_pred, self.clearance, self.band, self.kernels)
                 normals, lower = self._no_keepout[0].copy(), self._no_keepout[1].copy()
                 normals[:, obs.slot], lower[:, obs.slot] = n, lo
@@ -569,8 +574,7 @@ class MpcController:
         """The previous plan advanced by one sample, re-based on the current state."""
         if self.plan_X is None or self.plan_age != 0:
             return None, None
-        i, w = self._sh_i, self._sh_w[:, None]
-        X = (1.0 - w) * self.plan_X[i] + w * self.plan_X[i + 1]
+        X = self._sh_S @ self.plan_X  # linear interpolation at the shifted node times
         U = self.plan_U[self._sh_u]
         # Re-base positions on the new measurement and keep the heading continuous.
         X[:, POS] -= X[0, POS]

@@ -64,28 +64,31 @@ class GuidanceConfig:
     altitude_gain: float = 0.08
 
 
-def rate_limited_response(delta: np.ndarray, tau: np.ndarray, gain: float, rate_max: float) -> tuple:
+def rate_limited_response(delta, tau: np.ndarray, gain, rate_max) -> tuple:
     """Closed-form response of ``y' = clip(gain (delta - y), -rate_max, rate_max)``, ``y(0) = 0``.
 
     Parameters
     ----------
-    delta : float
-        Step to follow.
+    delta, gain, rate_max : float or numpy.ndarray, shape (M,)
+        Step to follow, bandwidth (1/s) and rate limit; arrays give ``M`` responses at once.
     tau : numpy.ndarray, shape (K,)
         Times after now, s.
 
     Returns
     -------
-    (y, y_dot) : tuple of numpy.ndarray, shape (K,)
+    (y, y_dot) : tuple of numpy.ndarray, shape (K,) or (M, K)
     """
-    mag = abs(float(delta))
-    sign = 1.0 if delta >= 0 else -1.0
+    delta = np.asarray(delta, float)[..., None]
+    gain = np.asarray(gain, float)[..., None]
+    rate_max = np.asarray(rate_max, float)[..., None]
+    # (Few numpy calls: at the controller's sizes each costs microseconds, the arithmetic nothing.)
+    mag = np.abs(delta)
+    sign = np.copysign(1.0, delta)
     knee = rate_max / gain  # error below which the response is linear
-    t_sw = max(0.0, (mag - knee) / rate_max)
-    err_sw = min(mag, knee)
-    lin = tau < t_sw
-    err = np.where(lin, mag - rate_max * tau, err_sw * np.exp(-gain * (tau - t_sw)))
-    rate = np.where(lin, rate_max, gain * err)
+    t_sw = np.maximum(0.0, (mag - knee) / rate_max)
+    err = np.where(tau < t_sw, mag - rate_max * tau, np.minimum(mag, knee) * np.exp(gain * (t_sw - tau)))
+    # At the rate limit while the error exceeds the knee, exponential below it.
+    rate = np.minimum(gain * err, rate_max)
     return sign * (mag - err), sign * rate
 
 
@@ -111,6 +114,10 @@ class WaypointGuidance:
         self.complete = len(self.wp) == 0
         self.final_course = float(heading0)
         self.final_z = float(start_n[2])
+        # Bandwidths and rate limits of the heading and altitude reference responses.
+        turn_rate = cfg.g * math.tan(cfg.bank_turn) / cfg.speed_cmd
+        climb_rate = cfg.speed_cmd * math.sin(cfg.climb_angle_max)
+        self._resp = (np.array([cfg.heading_gain, cfg.altitude_gain]), np.array([turn_rate, climb_rate]))
         if len(self.wp):
             self._set_final_from_last_leg()
 
@@ -205,19 +212,18 @@ class WaypointGuidance:
         """
         c = self.cfg
         V = c.speed_cmd
-        r_max = c.g * np.tan(c.bank_turn) / V
-        dpsi, psi_dot = rate_limited_response(float(wrap_angle(psi_cmd - x0[I_PSI])), tau, c.heading_gain, r_max)
-        climb_rate = V * np.sin(c.climb_angle_max)
-        dz, z_dot = rate_limited_response(z_target - x0[I_ZD], tau, c.altitude_gain, climb_rate)
+        delta = np.array([float(wrap_angle(psi_cmd - float(x0[I_PSI]))), z_target - float(x0[I_ZD])])
+        (dpsi, dz), (psi_dot, z_dot) = rate_limited_response(delta, tau, *self._resp)
         ref = np.zeros((len(tau), N_X))
         ref[:, I_ZD] = x0[I_ZD] + dz
         ref[:, I_U] = V
-        phi = np.arctan(psi_dot * V / c.g)
-        theta = np.arcsin(np.clip(-z_dot / V, -1.0, 1.0))
+        phi = np.arctan(psi_dot * (V / c.g))
+        theta = np.arcsin(np.minimum(np.maximum(z_dot * (-1.0 / V), -1.0), 1.0))
         ref[:, I_PHI] = phi
         ref[:, I_THETA] = theta
         ref[:, I_PSI] = x0[I_PSI] + dpsi
         # Body rates of a coordinated turn at the reference turn rate.
-        ref[:, RATE.start + 1] = psi_dot * np.sin(phi) * np.cos(theta)
-        ref[:, RATE.start + 2] = psi_dot * np.cos(phi) * np.cos(theta)
+        r_turn = psi_dot * np.cos(theta)
+        ref[:, RATE.start + 1] = r_turn * np.sin(phi)
+        ref[:, RATE.start + 2] = r_turn * np.cos(phi)
         return ref

@@ -149,6 +149,16 @@ def _contig(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=float)
 
 
+def _ptr(a: np.ndarray) -> int:
+    """Address of a C-contiguous array's data; the array must outlive the call."""
+    # A ctypes view of the buffer takes a third of the time of ``a.ctypes.data`` (about 1 us
+    # against 3 us, a dozen times per sample); read-only or empty arrays take the slow path.
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError):  # read-only, or empty
+        return a.ctypes.data
+
+
 class Kernels:
     """The loaded library, with numpy-shaped wrappers.
 
@@ -201,14 +211,14 @@ class Kernels:
         """
         x, par = _contig(x), _contig(par)
         A = np.empty((x.shape[0], 12, 12))
-        self._lib.uavmpc_sdc_a(x.shape[0], x.ctypes.data, par.ctypes.data, int(drag), A.ctypes.data)
+        self._lib.uavmpc_sdc_a(x.shape[0], _ptr(x), _ptr(par), int(drag), _ptr(A))
         return A
 
     def position_attitude_jacobian(self, x: np.ndarray) -> np.ndarray:
         """:func:`fmu_src.sdc.position_attitude_jacobian`: states (K, 12) -> (K, 3, 3), m/s per rad."""
         x = _contig(x)
         J = np.empty((x.shape[0], 3, 3))
-        self._lib.uavmpc_position_attitude_jacobian(x.shape[0], x.ctypes.data, J.ctypes.data)
+        self._lib.uavmpc_position_attitude_jacobian(x.shape[0], _ptr(x), _ptr(J))
         return J
 
     def zoh(
@@ -229,14 +239,14 @@ class Kernels:
             K,
             n,
             m,
-            A.ctypes.data,
-            B.ctypes.data,
+            _ptr(A),
+            _ptr(B),
             int(B.ndim == 2),
-            dt.ctypes.data,
-            x_scale.ctypes.data,
-            u_scale.ctypes.data,
-            Ad.ctypes.data,
-            Bd.ctypes.data,
+            _ptr(dt),
+            _ptr(x_scale),
+            _ptr(u_scale),
+            _ptr(Ad),
+            _ptr(Bd),
         )
         return Ad, Bd
 
@@ -258,15 +268,15 @@ class Kernels:
         self._lib.uavmpc_keepout_rows(
             N,
             K,
-            p_lin.ctypes.data,
-            track_n.ctypes.data,
-            cyl.ctypes.data,
-            radius.ctypes.data,
-            o_pred.ctypes.data,
+            _ptr(p_lin),
+            _ptr(track_n),
+            _ptr(cyl),
+            _ptr(radius),
+            _ptr(o_pred),
             float(clearance),
             float(band),
-            normals.ctypes.data,
-            lower.ctypes.data,
+            _ptr(normals),
+            _ptr(lower),
         )
         return normals, lower
 

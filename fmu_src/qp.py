@@ -387,10 +387,9 @@ class LtvMpcQp:
             z[self.iu : self.isl] = warm_U.ravel()
         self.solver.warm_start(x=z / self._D, y=self._c * self.y / self._E)
         t_update = time.perf_counter() - t0
-        res = self.solver.solve(raise_error=False)
-        info = res.info
-        if np.all(np.isfinite(res.y)):
-            self.y = np.asarray(res.y) * self._E / self._c
+        x_s, y_s, info = self._solve_raw()
+        if np.all(np.isfinite(y_s)):
+            self.y = y_s * self._E / self._c
             # Keep the step size a known value, so that the solver holds exactly the memory
             # (x, y, rho) that get_memory() reports and a restored copy repeats the iterations:
             # if OSQP adapted it inside the solve, or its estimate moved by more than the
@@ -402,7 +401,7 @@ class LtvMpcQp:
                 self.solver.update_settings(rho=rho)
         else:
             self.reset_warm_start()
-        z = np.asarray(res.x) * self._D
+        z = x_s * self._D
         status_val = int(info.status_val)
         finite = z.size == self.n_z and bool(np.all(np.isfinite(z)))
         ok = finite and status_val in (1, 2, 7, 8)  # solved, inaccurate, max-iter, time-limit
@@ -441,6 +440,21 @@ class LtvMpcQp:
             return
         raw.update_data_vec(q=q, l=lower, u=upper)
         raw.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
+
+    def _solve_raw(self) -> tuple[np.ndarray, np.ndarray, object]:
+        """OSQP solve: the (scaled) primal and dual solutions and OSQP's info.
+
+        osqp's ``OSQP.solve`` also copies every info field into a new namespace and caches
+        the result for its derivatives (unused here), about 0.02 ms per sample; with osqp
+        1.x the extension is called directly.
+        """
+        raw = self._raw_solver
+        if raw is None:
+            res = self.solver.solve(raise_error=False)
+            return np.asarray(res.x, float), np.asarray(res.y, float), res.info
+        raw.solve()
+        sol = raw.solution
+        return np.asarray(sol.x, float), np.asarray(sol.y, float), raw.info
 
     @property
     def _raw_solver(self):

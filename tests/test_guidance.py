@@ -345,3 +345,15 @@ def test_guidance_state_round_trip() -> None:
     np.testing.assert_array_equal(h.leg_start, g.leg_start)
     p = np.array([2050.0, 1200.0, -990.0])
     assert h.commands(p, _velocity(1.5), 1.5) == g.commands(p, _velocity(1.5), 1.5)
+
+
+def test_rate_limited_responses_in_one_call_equal_the_single_ones() -> None:
+    tau = np.cumsum(np.full(30, 0.4))
+    delta, gain, rate = np.array([1.2, -300.0]), np.array([0.4, 0.08]), np.array([0.1, 6.5])
+    y, ydot = rate_limited_response(delta, tau, gain, rate)
+    assert y.shape == ydot.shape == (2, 30)
+    for i in range(2):
+        yi, ydi = rate_limited_response(float(delta[i]), tau, float(gain[i]), float(rate[i]))
+        assert yi.shape == (30,)
+        np.testing.assert_array_equal(y[i], yi)
+        np.testing.assert_array_equal(ydot[i], ydi)

@@ -292,3 +292,19 @@ def test_warm_start_does_not_change_the_solution() -> None:
     assert cold.ok and warm.ok
     np.testing.assert_allclose(warm.U, cold.U, atol=1e-7)
     assert np.all(np.abs(warm.U) <= 0.3 + 1e-9)
+
+
+def test_osqp_wrapper_path_gives_the_same_solution(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The direct extension calls (osqp 1.x) and osqp's Python wrapper solve the same way."""
+    rng = np.random.default_rng(7)
+    Ad, Bd = _random_system(rng, 6, 2)
+    q, r, x0 = np.ones(6), np.full(2, 0.1), rng.normal(size=6)
+    u_lo, u_hi = np.full(2, -0.3), np.full(2, 0.3)
+    qp_raw, direct = _solve_mpc(Ad, Bd, q, r, 15, x0, None, u_lo, u_hi)
+    assert qp_raw._raw_solver is not None  # osqp 1.x: the direct path was the one taken
+    monkeypatch.setattr(LtvMpcQp, "_raw_solver", property(lambda self: None))
+    _, wrapped = _solve_mpc(Ad, Bd, q, r, 15, x0, None, u_lo, u_hi)
+    assert direct.ok and wrapped.ok and direct.iterations == wrapped.iterations
+    np.testing.assert_array_equal(direct.U, wrapped.U)
+    np.testing.assert_array_equal(direct.X, wrapped.X)
+    assert np.max(np.abs(direct.U)) == pytest.approx(0.3, abs=1e-6)  # the input bounds are active
