@@ -52,6 +52,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from importlib import metadata
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -97,6 +98,7 @@ class Settings:
     profile_samples: int = 300
     peer_samples: int = 900
     peer_closed_loop: float = b1.DURATION
+    numpy_repeats: int = 2
     peer_compile: str = "codegen"
     peer_cflags: tuple[str, ...] = ("-O1",)
     tune_samples: tuple[int, int] = (200, 500)
@@ -109,6 +111,7 @@ class Settings:
         return cls(
             duration=3.0,
             repeats=1,
+            numpy_repeats=1,
             fmu_repeats=1,
             horizons=(10, 20),
             slot_counts=(0, 8),
@@ -199,7 +202,10 @@ def environment() -> dict:
         cc = subprocess.run(["cc", "--version"], capture_output=True, text=True).stdout.splitlines()[0]
     except (OSError, IndexError):
         pass
+    from fmu_src.kernels import default_status
+
     return {
+        "kernels": default_status(),
         "cpu": cpu,
         "cores": os.cpu_count(),
         "memory": mem,
@@ -236,6 +242,8 @@ class Trace:
     iterations: np.ndarray = field(default_factory=lambda: np.zeros(0))
     status: np.ndarray = field(default_factory=lambda: np.zeros(0))
     extra: dict = field(default_factory=dict)
+    #: The per-sample records, in the order of :func:`breakdown`'s arguments.
+    TIMED: ClassVar[tuple[str, ...]] = ("step", "model", "update", "solve", "iterations", "status")
 
     def quality(self) -> dict:
         """B1 path quality (separation, speed, extra path) of this trajectory."""
@@ -264,9 +272,9 @@ def _fly_b1(duration: float, sample) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.arange(n + 1) * b1.PERIOD, xs, np.array(rec, float).reshape(n, -1)
 
 
-def library_closed_loop(duration: float, **overrides) -> Trace:
-    """B1 with the controller as a library call."""
-    ctrl = MpcController.from_parameters(b1.controller_parameters(**overrides))
+def library_closed_loop(duration: float, kernels="auto", **overrides) -> Trace:
+    """B1 with the controller as a library call (``kernels`` as :meth:`MpcController.from_parameters`)."""
+    ctrl = MpcController.from_parameters(b1.controller_parameters(**overrides), kernels=kernels)
 
     def sample(t, x, slots):
         r = ctrl.step(t, x, slots)
@@ -360,25 +368,34 @@ def breakdown(step, model, update, solve, iterations, status) -> dict:
 # --- the parts ----------------------------------------------------------------------------------
 
 
+def _loops_summary(traces: list[Trace]) -> dict:
+    """Step breakdown over the samples of several library closed loops (each without its cold start)."""
+    cat = {k: np.concatenate([[0]] + [getattr(tr, k)[1:] for tr in traces]) for k in Trace.TIMED}
+    res = breakdown(**cat)  # breakdown skips the leading 0, which stands in for the cold starts
+    res["failures"] = int(sum(np.sum(~np.isin(tr.status.astype(int), SOLVED)) for tr in traces))
+    res["runs"] = len(traces)
+    res["quality"] = traces[0].quality()
+    res["cold_start_ms"] = [float(tr.step[0] * 1e3) for tr in traces]
+    return res
+
+
 def part_library(cfg: Settings) -> tuple[dict, list[Trace]]:
     """Figure 1/2, library call: ``cfg.repeats`` closed loops of B1."""
     traces = [library_closed_loop(cfg.duration) for _ in range(cfg.repeats)]
-    cat = {k: np.concatenate([getattr(tr, k)[1:] for tr in traces]) for k in ("step", "model", "update", "solve")}
-    cat["iterations"] = np.concatenate([tr.iterations[1:] for tr in traces])
-    cat["status"] = np.concatenate([tr.status[1:] for tr in traces])
-    res = breakdown(*(np.concatenate([[0.0], cat[k]]) for k in ("step", "model", "update", "solve")),
-                    np.concatenate([[0], cat["iterations"]]), np.concatenate([[0], cat["status"]]))  # fmt: skip
-    res["failures"] = int(sum(np.sum(~np.isin(tr.status.astype(int), SOLVED)) for tr in traces))
-    res["cold_start_ms"] = [float(tr.step[0] * 1e3) for tr in traces]
+    res = _loops_summary(traces)
     res["run_medians_ms"] = [float(np.median(tr.step[1:]) * 1e3) for tr in traces]
-    res["runs"] = cfg.repeats
     res["samples_per_run"] = len(traces[0].step)
-    res["quality"] = traces[0].quality()
     return res, traces
+
+
+def part_numpy(cfg: Settings) -> dict:
+    """Figure 1, library call without the compiled kernels: what a machine without a C compiler runs."""
+    return _loops_summary([library_closed_loop(cfg.duration, kernels=None) for _ in range(cfg.numpy_repeats)])
 
 
 def part_fmu(cfg: Settings, dist: Path) -> dict:
     """Figure 1/2 through the FMU: ``cfg.fmu_repeats`` closed loops with fmpy calling ``fmi2DoStep``."""
+    from fmu_src.build import read_build_info
     from orchestrator.cli import ensure_fmus
 
     fmus = ensure_fmus(dist, quiet=True)
@@ -402,6 +419,7 @@ def part_fmu(cfg: Settings, dist: Path) -> dict:
         "run_medians_ms": [float(np.median(tr.step[s]) * 1e3) for tr in traces],
         "quality": traces[0].quality(),
         "fmu": str(fmus["controller"]),
+        "kernels": (read_build_info(fmus["controller"]) or {}).get("kernels", {}),
     }
 
 
@@ -679,6 +697,15 @@ def tables(R: dict) -> str:
             f"| {lib['other_ms']['p50']:.2f} | {lib['iterations']['p50']:.0f} ({lib['iterations']['p99']:.0f}) "
             f"| {lib['step_p50_over_solve_p50']:.2f} ({lib['step_over_solve']['p50']:.2f}) | {lib['failures']} |"
         )
+        npy = R.get("library_numpy")
+        if npy:
+            L.append(
+                f"| library call, numpy only | {npy['step_ms']['p50']:.2f} | {npy['step_ms']['p99']:.2f} "
+                f"| {npy['model_ms']['p50']:.2f} | {npy['update_ms']['p50']:.2f} "
+                f"| {npy['solve_ms']['p50']:.2f} ({npy['solve_ms']['p99']:.2f}) "
+                f"| {npy['other_ms']['p50']:.2f} | {npy['iterations']['p50']:.0f} ({npy['iterations']['p99']:.0f}) "
+                f"| {npy['step_p50_over_solve_p50']:.2f} ({npy['step_over_solve']['p50']:.2f}) | {npy['failures']} |"
+            )
         if fmu:
             L.append(
                 f"| FMU fmi2DoStep (fmpy) | {fmu['doStep_ms']['p50']:.2f} | {fmu['doStep_ms']['p99']:.2f} | - | - "
@@ -690,13 +717,21 @@ def tables(R: dict) -> str:
         L.append("")
         note = (
             f"Per-run medians of the library step: {', '.join(f'{v:.2f}' for v in lib['run_medians_ms'])} ms; "
-            f"cold start (sample 0): {', '.join(f'{v:.1f}' for v in lib['cold_start_ms'])} ms."
+            f"cold start (sample 0): {', '.join(f'{v:.1f}' for v in lib['cold_start_ms'])} ms. "
+            f"Library arithmetic: {env.get('kernels', '?')}."
         )
+        if npy:
+            note += (
+                f" The numpy-only row ({npy['runs']} closed loops) is what a machine without a C compiler runs; "
+                f"its closed loop is the same (min separation {npy['quality']['min_separation']:.1f} m against "
+                f"{lib['quality']['min_separation']:.1f} m)."
+            )
         if fmu:
             note += (
                 f" FMU: the controller inside doStep takes {fmu['inner_step_ms']['p50']:.2f} ms "
                 f"(p99 {fmu['inner_step_ms']['p99']:.2f}); setting the 84 inputs and reading the outputs "
-                f"through fmpy adds {fmu['exchange_ms']['p50']:.2f} ms per sample outside doStep."
+                f"through fmpy adds {fmu['exchange_ms']['p50']:.2f} ms per sample outside doStep. "
+                f"FMU arithmetic: kernels {fmu.get('kernels', {}).get('status', '?')} (build_info.json)."
             )
         L.append(note)
         L.append("")
@@ -1028,6 +1063,7 @@ def main(argv: list[str] | None = None) -> int:
         return r
 
     R["library"], traces = part("library closed loops", part_library, cfg)
+    R["library_numpy"] = part("library closed loops, numpy only", part_numpy, cfg)
     R["no_avoid"] = part("closed loop without avoidance", lambda: library_closed_loop(
         cfg.duration, avoidance_enabled=0).quality())  # fmt: skip
     if not args.no_fmu:

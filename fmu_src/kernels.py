@@ -324,7 +324,7 @@ def _default() -> tuple[Kernels | None, str]:
         if not path.is_file():
             try:
                 compile_library(path, cc)
-            except PermissionError:
+            except OSError:  # the cache is not writable (read-only home, sandbox): a private temp folder
                 path = Path(tempfile.gettempdir()) / f"uavmpc-{os.getuid()}" / path.name
                 if not path.is_file():
                     compile_library(path, cc)

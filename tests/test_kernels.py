@@ -212,3 +212,19 @@ def test_compile_without_a_compiler_says_so(tmp_path, monkeypatch: pytest.Monkey
     with pytest.raises(kernels.KernelError, match="failed .exit"):
         kernels.compile_library(tmp_path / "k.so", ["sh", "-c", "echo broken >&2; exit 3", "cc"])
     assert not list(tmp_path.iterdir())  # no half-written file left behind
+
+
+def test_an_unwritable_cache_falls_back_to_a_temp_folder(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:
+    if kernels.find_c_compiler() is None:
+        pytest.skip("no C compiler on this machine: the kernels cannot be built (numpy is used)")
+    blocker = tmp_path / "cache"
+    blocker.write_text("a file where the cache folder would be")  # mkdir under it fails
+    monkeypatch.setenv("XDG_CACHE_HOME", str(blocker))
+    monkeypatch.setattr(kernels.tempfile, "gettempdir", lambda: str(tmp_path / "tmp"))
+    monkeypatch.delenv(kernels.ENV_VAR, raising=False)
+    kernels._default.cache_clear()
+    try:
+        k = kernels.default()
+        assert k is not None and k.path.parent.parent == tmp_path / "tmp", kernels.default_status()
+    finally:
+        kernels._default.cache_clear()
