@@ -354,7 +354,10 @@ def test_controller_steps_in_a_c_host_with_an_empty_environment(
     args, vr, start = _fmu_args(fmu, tmp_path / "ctrl")
     args += [f"r{vr['v_b_x']}=75", f"r{vr['p_n_z']}=-1000"]
     args += [f"y{vr[n]}" for n in INPUT_NAMES] + [f"i{vr['status']}", f"i{vr['qp_iterations']}"]
-    out = _run(host, args, tmp_path)
+    out, stdout = _run_host(host, args, tmp_path)
+    # The controller runs its compiled kernels here too (loaded with ctypes by the embedded interpreter).
+    if build.read_build_info(fmu)["kernels"]["status"] == "compiled":
+        assert any("controller arithmetic: compiled kernels" in text for _, text in _log(stdout, 0)), stdout
 
     u = {n: out[(0, "y", vr[n])] for n in INPUT_NAMES}
     assert all(math.isfinite(v) for v in u.values()), u
