@@ -259,7 +259,12 @@ def read_build_info(fmu_path: Path) -> dict | None:
 
 
 def fmu_is_stale(fmu_path: Path, roots: Sequence[Path] | None = None) -> bool:
-    """Whether an FMU must be rebuilt: missing, without build info, or built from other sources.
+    """Whether an FMU must be rebuilt: missing, without build info, built from other sources, or
+    built without a C compiler where there is one now.
+
+    The last case: the native-host proxy and the controller's kernels were left out for want of
+    a compiler; a rebuild adds them (C hosts can then load the FMU, the controller runs compiled).
+    Steps skipped for other reasons (turned off, no Python headers) do not make it stale.
 
     Parameters
     ----------
@@ -268,9 +273,12 @@ def fmu_is_stale(fmu_path: Path, roots: Sequence[Path] | None = None) -> bool:
         Package folders to hash; default :func:`package_dirs`.
     """
     info = read_build_info(Path(fmu_path))
-    if info is None:
+    if info is None or info.get("source_sha256") != source_digest(roots)[0]:
         return True
-    return info.get("source_sha256") != source_digest(roots)[0]
+    steps = [info.get(k) or {} for k in ("native_host", "kernels")]
+    no_compiler = any(st.get("status") == "skipped" and st.get("reason", "").startswith("no C compiler")
+                      for st in steps)  # fmt: skip
+    return no_compiler and find_c_compiler() is not None
 
 
 # --- the build interpreter and the native-host step ----------------------------------------

@@ -633,6 +633,7 @@ def test_build_without_a_c_compiler_warns_and_still_works_in_fmpy(
         fmu = build.build_fmus(tmp_path, which=("plant",))["plant"]
     native = build.read_build_info(fmu)["native_host"]
     assert native["status"] == "skipped" and "no C compiler" in native["reason"]
+    assert not build.fmu_is_stale(fmu)  # still no compiler: nothing to gain from a rebuild
     with zipfile.ZipFile(fmu) as z:
         assert not [n for n in z.namelist() if n.endswith(".pythonfmu.so")]
         assert build.PYTHON_ENV in z.namelist() and build.REQUIREMENTS in z.namelist()
@@ -649,6 +650,9 @@ def test_build_without_a_c_compiler_warns_and_still_works_in_fmpy(
     assert build.read_build_info(off)["native_host"]["status"] == "skipped"
     with pytest.raises(build.BuildError, match="native_host = 'sometimes'"):
         build.build_fmus(tmp_path, which=("plant",), native_host="sometimes")
+    monkeypatch.undo()  # a compiler again (if this machine has one): now a rebuild adds the proxy
+    assert build.fmu_is_stale(fmu) == (build.find_c_compiler() is not None)
+    assert not build.fmu_is_stale(off)  # turned off on purpose: not stale
 
 
 def test_controller_build_without_a_c_compiler_leaves_the_kernels_out_with_a_warning(
