@@ -19,6 +19,8 @@ is valid at any attitude (the Euler rates are singular at theta = +-pi/2).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from plant.params import AirframeParams
@@ -67,9 +69,19 @@ def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
 
 def drag_force_b(v_b: np.ndarray, R_nb: np.ndarray, params: AirframeParams, wind_n: np.ndarray | None) -> np.ndarray:
     """Quadratic aerodynamic drag in body axes, N, shape (3,)."""
-    v_a = v_b if wind_n is None else v_b - R_nb.T @ wind_n
-    k = -0.5 * params.rho * np.sqrt(v_a @ v_a)
-    return np.array([k * params.CdA_x * v_a[0], k * params.CdA_y * v_a[1], k * params.CdA_z * v_a[2]])
+    R = None if wind_n is None else np.asarray(R_nb, float).tolist()
+    return np.array(_drag(*np.asarray(v_b, float).tolist(), R, params, wind_n))
+
+
+def _drag(u: float, v: float, w: float, R: list | None, params: AirframeParams, wind_n) -> tuple[float, float, float]:
+    """:func:`drag_force_b` on plain floats; ``R`` (rows of ``R_nb``) is needed only with wind."""
+    if wind_n is not None:  # air-relative velocity v_b - R_nb^T wind_n
+        wn, we, wd = np.asarray(wind_n, float).tolist()
+        u -= R[0][0] * wn + R[1][0] * we + R[2][0] * wd
+        v -= R[0][1] * wn + R[1][1] * we + R[2][1] * wd
+        w -= R[0][2] * wn + R[1][2] * we + R[2][2] * wd
+    k = -0.5 * params.rho * math.sqrt(u * u + v * v + w * w)
+    return k * params.CdA_x * u, k * params.CdA_y * v, k * params.CdA_z * w
 
 
 def rigid_body_rates(
@@ -101,29 +113,42 @@ def rigid_body_rates(
     (v_b', omega_b') : tuple of numpy.ndarray, shapes (3,), (3,)
         m/s^2 and rad/s^2.
     """
-    fx, fy, fz = u[0], u[1], u[2]
-    if drag:
-        d = drag_force_b(v_b, R_nb, params, wind_n)
-        fx, fy, fz = fx + d[0], fy + d[1], fz + d[2]
-    # Scalar arithmetic: this runs 16 times per plant step, and np.cross on 3-vectors
-    # costs more than the whole expression.
+    a_v, a_w = _rates(
+        np.asarray(v_b, float).tolist(),
+        np.asarray(omega_b, float).tolist(),
+        np.asarray(R_nb, float).tolist(),
+        np.asarray(u, float).tolist(),
+        params,
+        wind_n,
+        drag,
+    )
+    return np.array(a_v), np.array(a_w)
+
+
+def _rates(v_b: list, omega_b: list, R: list, u: list, params: AirframeParams, wind_n, drag: bool) -> tuple:
+    """:func:`rigid_body_rates` on plain floats (lists in, tuples out).
+
+    The plant evaluates this 16 times per communication step: on 3-vectors, numpy's per-call
+    overhead costs several times the arithmetic, so the equations are written out in floats.
+    """
     u_, v_, w_ = v_b
     p, q, r = omega_b
+    fx, fy, fz = u[0], u[1], u[2]
+    if drag:
+        dx, dy, dz = _drag(u_, v_, w_, R, params, wind_n)
+        fx, fy, fz = fx + dx, fy + dy, fz + dz
     g, m = params.g, params.mass
     jx, jy, jz = params.J_xx, params.J_yy, params.J_zz
-    v_dot = np.array(
-        [
-            fx / m + g * R_nb[2, 0] - (q * w_ - r * v_),
-            fy / m + g * R_nb[2, 1] - (r * u_ - p * w_),
-            fz / m + g * R_nb[2, 2] - (p * v_ - q * u_),
-        ]
+    r2 = R[2]  # R_nb^T g_n = g * (third row of R_nb)
+    v_dot = (
+        fx / m + g * r2[0] - (q * w_ - r * v_),
+        fy / m + g * r2[1] - (r * u_ - p * w_),
+        fz / m + g * r2[2] - (p * v_ - q * u_),
     )
-    omega_dot = np.array(
-        [
-            (u[3] - (jz - jy) * q * r) / jx,
-            (u[4] - (jx - jz) * r * p) / jy,
-            (u[5] - (jy - jx) * p * q) / jz,
-        ]
+    omega_dot = (
+        (u[3] - (jz - jy) * q * r) / jx,
+        (u[4] - (jx - jz) * r * p) / jy,
+        (u[5] - (jy - jx) * p * q) / jz,
     )
     return v_dot, omega_dot
 
@@ -181,14 +206,16 @@ def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
 
 def quat_to_rotation(q: np.ndarray) -> np.ndarray:
     """Rotation matrix ``R_nb`` of a unit quaternion ``[w, x, y, z]``, shape (3, 3)."""
-    w, a, b, c = q
-    return np.array(
-        [
-            [1 - 2 * (b * b + c * c), 2 * (a * b - w * c), 2 * (a * c + w * b)],
-            [2 * (a * b + w * c), 1 - 2 * (a * a + c * c), 2 * (b * c - w * a)],
-            [2 * (a * c - w * b), 2 * (b * c + w * a), 1 - 2 * (a * a + b * b)],
-        ]
-    )
+    return np.array(_rotation_of_quat(*np.asarray(q, float).tolist()))
+
+
+def _rotation_of_quat(w: float, a: float, b: float, c: float) -> list[list[float]]:
+    """:func:`quat_to_rotation` on plain floats: the rows of ``R_nb``."""
+    return [
+        [1 - 2 * (b * b + c * c), 2 * (a * b - w * c), 2 * (a * c + w * b)],
+        [2 * (a * b + w * c), 1 - 2 * (a * a + c * c), 2 * (b * c - w * a)],
+        [2 * (a * c - w * b), 2 * (b * c + w * a), 1 - 2 * (a * a + b * b)],
+    ]
 
 
 def euler_from_quat(q: np.ndarray) -> np.ndarray:
@@ -220,21 +247,23 @@ def f_quat(
     -------
     numpy.ndarray, shape (13,)
     """
-    q = s[6:10]
-    R = quat_to_rotation(q)
-    v_b, omega_b = s[3:6], s[10:13]
-    v_dot, omega_dot = rigid_body_rates(v_b, omega_b, R, u, params, wind_n, drag)
-    w, a, b, c = q
-    p, qq, r = omega_b
-    q_dot = 0.5 * np.array(
-        [-a * p - b * qq - c * r, w * p + b * r - c * qq, w * qq + c * p - a * r, w * r + a * qq - b * p]
+    _, _, _, u_, v_, w_, qw, qx, qy, qz, p, q, r = np.asarray(s, float).tolist()
+    R = _rotation_of_quat(qw, qx, qy, qz)
+    v_dot, omega_dot = _rates([u_, v_, w_], [p, q, r], R, np.asarray(u, float).tolist(), params, wind_n, drag)
+    r0, r1, r2 = R
+    return np.array(
+        [
+            r0[0] * u_ + r0[1] * v_ + r0[2] * w_,  # p_n' = R_nb v_b
+            r1[0] * u_ + r1[1] * v_ + r1[2] * w_,
+            r2[0] * u_ + r2[1] * v_ + r2[2] * w_,
+            *v_dot,
+            0.5 * (-qx * p - qy * q - qz * r),  # q' = 1/2 q (x) [0, omega_b]
+            0.5 * (qw * p + qy * r - qz * q),
+            0.5 * (qw * q + qz * p - qx * r),
+            0.5 * (qw * r + qx * q - qy * p),
+            *omega_dot,
+        ]
     )
-    sdot = np.empty(N_S)
-    sdot[0:3] = R @ v_b
-    sdot[3:6] = v_dot
-    sdot[6:10] = q_dot
-    sdot[10:13] = omega_dot
-    return sdot
 
 
 def internal_from_state(x: np.ndarray) -> np.ndarray:
