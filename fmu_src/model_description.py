@@ -123,7 +123,8 @@ def register_table(
     values : dict
         Receives ``{name: start}``; the getters read from it.
     on_set : callable, optional
-        ``on_set(var, value)`` handles a set of an input or parameter.
+        ``on_set(var, value)`` handles a set of a parameter (it may refuse it); inputs are
+        stored directly (dozens per communication step: no hook on that path).
     """
     for var in table:
         values[var.name] = var.start
@@ -133,7 +134,7 @@ def register_table(
 
         setter = None
         if var.causality in ("input", "parameter"):
-            if on_set is None:
+            if on_set is None or var.causality == "input":
 
                 def setter(value: Any, name: str = var.name) -> None:
                     values[name] = value

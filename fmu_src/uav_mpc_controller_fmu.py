@@ -86,6 +86,10 @@ class UavMpcController(Fmi2Slave):
     _OBS_INPUTS = tuple(f"obs{i}_{c}" for i in range(MAX_OBSTACLES) for c in _OBS_COLUMNS)
     _OUTPUTS = tuple(by_causality(CONTROLLER_VARIABLES, "output"))
     _COMMANDS = INPUT_NAMES
+    #: (output name, StepResult field, cast) of every output that is not a command or a plan point.
+    _RESULT_OUTPUTS = tuple(
+        (v.name, _RESULT_FIELDS[v.name], _CASTS[v.type]) for v in _OUTPUTS if v.name in _RESULT_FIELDS
+    )
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -203,15 +207,14 @@ class UavMpcController(Fmi2Slave):
 
     def _publish(self, res: Any) -> None:
         """Copy a controller result to the output variables."""
-        u = np.asarray(res.u, dtype=float)
-        for name, value in zip(self._COMMANDS, u):
-            self._values[name] = float(value)
-        for v in self._OUTPUTS:
-            if v.name in _RESULT_FIELDS:
-                self._values[v.name] = _CASTS[v.type](getattr(res, _RESULT_FIELDS[v.name]))
-            elif v.name in _PLAN_FIELDS:
-                j, i = _PLAN_FIELDS[v.name]
-                self._values[v.name] = float(res.plan_points[j, i])
+        values = self._values
+        for name, value in zip(self._COMMANDS, np.asarray(res.u, dtype=float).tolist()):
+            values[name] = value
+        for name, field, cast in self._RESULT_OUTPUTS:
+            values[name] = cast(getattr(res, field))
+        points = np.asarray(res.plan_points, dtype=float).tolist()  # plain floats, once
+        for name, (j, i) in _PLAN_FIELDS.items():
+            values[name] = points[j][i]
 
     def _on_set(self, var: FmuVar, value: Any) -> None:
         if self._ctrl is not None and var.causality == "parameter" and var.variability == "fixed":
