@@ -228,3 +228,17 @@ def test_an_unwritable_cache_falls_back_to_a_temp_folder(tmp_path, monkeypatch: 
         assert k is not None and k.path.parent.parent == tmp_path / "tmp", kernels.default_status()
     finally:
         kernels._default.cache_clear()
+
+
+def test_zoh_of_non_finite_matrices_is_nan_and_leaves_the_others_alone(kern: kernels.Kernels) -> None:
+    rng = np.random.default_rng(8)
+    A, B = _sdc_batch(rng, 4)
+    A[1, 3, 3], A[2, 4, 9] = np.inf, np.nan
+    dt = np.full(4, 0.5)
+    xs, us = np.ones(12), np.ones(7)
+    Ad, Bd = kern.zoh(A, B, dt, xs, us)  # returns at once: no squaring loop on an infinite norm
+    assert np.isnan(Ad[1]).all() and np.isnan(Bd[2]).all()
+    ok = [0, 3]
+    Ad_np, Bd_np = BatchZoh(dt[ok], 12, 7, xs, us)(A[ok], B[ok])
+    np.testing.assert_allclose(Ad[ok], Ad_np, rtol=1e-13, atol=1e-13 * np.abs(Ad_np).max())
+    np.testing.assert_allclose(Bd[ok], Bd_np, rtol=1e-13, atol=1e-13 * np.abs(Bd_np).max())

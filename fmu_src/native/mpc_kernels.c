@@ -11,6 +11,7 @@
  * library serves every interpreter. All arrays are dense, row-major (C order) doubles.
  */
 
+#include <float.h>
 #include <math.h>
 #include <string.h>
 
@@ -193,13 +194,19 @@ KERNEL_INLINE void expm_top_rows_one(int n, int m, double *T) {
     double X2[ZOH_MAX_N * ZOH_MAX_W], X3[ZOH_MAX_N * ZOH_MAX_W], X4[ZOH_MAX_N * ZOH_MAX_W];
     double E[ZOH_MAX_N * ZOH_MAX_W], P[ZOH_MAX_N * ZOH_MAX_W];
     double norm = 0.0;
+    int finite = 1;
     for (int j = 0; j < w; ++j) {
         double col = 0.0;
         for (int i = 0; i < n; ++i) col += fabs(T[i * w + j]);
-        if (col > norm) norm = col;
+        if (!(col <= DBL_MAX)) finite = 0; /* NaN or inf */
+        else if (col > norm) norm = col;
+    }
+    if (!finite) { /* a NaN result, as numpy gives; never an unbounded squaring loop */
+        for (int i = 0; i < nw; ++i) T[i] = NAN;
+        return;
     }
     int s = 0;
-    if (norm > ZOH_THETA) s = (int)ceil(log2(norm / ZOH_THETA));
+    if (norm > ZOH_THETA) s = (int)ceil(log2(norm / ZOH_THETA)); /* at most about 1025 */
     const double scale = ldexp(1.0, -s);
     double *X1 = T;
     for (int i = 0; i < nw; ++i) X1[i] *= scale;
