@@ -45,6 +45,8 @@ ABI = 1
 SOURCE = Path(__file__).resolve().parent / "native" / "mpc_kernels.c"
 #: Environment variable: ``off`` (numpy only) or the path of a library to use.
 ENV_VAR = "UAVMPC_KERNELS"
+#: Values of ENV_VAR that mean numpy only.
+_OFF = ("off", "0", "no", "false", "numpy")
 #: Base name of the library inside an FMU's ``binaries/<platform>/`` folder.
 FMU_BASENAME = "uavmpc_kernels"
 #: Compiler flags: optimised, but for the baseline of the architecture (an FMU travels).
@@ -293,7 +295,7 @@ def from_fmu(resources_dir: str | os.PathLike | None) -> tuple[Kernels | None, s
     none, they do not load, or ``UAVMPC_KERNELS=off``.
     """
     env = os.environ.get(ENV_VAR, "").strip()
-    if env.lower() in ("off", "0", "no", "false", "numpy"):
+    if env.lower() in _OFF:
         return None, f"{ENV_VAR}={env}: numpy only"
     plat = fmi_platform()
     if resources_dir is None or plat is None:
@@ -312,7 +314,7 @@ def from_fmu(resources_dir: str | os.PathLike | None) -> tuple[Kernels | None, s
 @functools.lru_cache(maxsize=1)
 def _default() -> tuple[Kernels | None, str]:
     env = os.environ.get(ENV_VAR, "").strip()
-    if env.lower() in ("off", "0", "no", "false", "numpy"):
+    if env.lower() in _OFF:
         return None, f"{ENV_VAR}={env}: numpy only"
     try:
         if env:
