@@ -186,27 +186,33 @@ def test_soft_bound_slack_closed_form_when_violation_is_forced(sign: float) -> N
     j = np.arange(1, N + 1)
     np.testing.assert_allclose(res.U[:, 0], -0.1 * sign, atol=1e-8)
     np.testing.assert_allclose(res.X[1:, 0], sign * (5.0 - 0.1 * j), atol=1e-8)
-    np.testing.assert_allclose(res.slack, 4.0 - 0.1 * j, atol=1e-7)
-    assert np.all(res.slack > 0.0)
+    np.testing.assert_allclose(res.slack[:, 0], 4.0 - 0.1 * j, atol=1e-7)
+    assert res.slack.shape == (N, 1) and np.all(res.slack > 0.0)
 
 
-def test_soft_bound_slack_is_scaled_worst_violation() -> None:
-    """Two softened states sharing one slack per node: s_j = max_k violation_k / scale_k."""
+def test_soft_bound_slacks_are_per_component_scaled_violations() -> None:
+    """Two softened states, a slack each per node: s_jk = violation_k / scale_k (neither buys the other).
+
+    (A lighter quadratic slack penalty than the default keeps ADMM's convergence to 1e-10 within the
+    iteration cap here: with (1e4, 1e3) and both slacks active it stalls near the answer.)
+    """
     N = 12
     scale = np.array([1.0, 0.5])
     qp = LtvMpcQp(2, 2, N, np.ones((N, 2)), np.full((N, 2), 1e-2), np.full(2, -0.1), np.full(2, 0.1),
-                  soft_index=(0, 1), soft_scale=scale, settings=TIGHT)
+                  soft_index=(0, 1), soft_scale=scale, slack_weight=(1e2, 1e3), settings=TIGHT)
     lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
     qp.set_soft_bounds(lo, hi)
     A = np.broadcast_to(np.eye(2), (N, 2, 2)).copy()
     res = qp.solve(A, A.copy(), np.zeros((N, 2)), np.array([3.0, -2.0]), np.zeros((N, 2)), np.zeros((N, 2)))
     assert res.ok
     X = res.X[1:]
-    viol = np.maximum(0.0, np.maximum((X - hi) / scale, (lo - X) / scale)).max(axis=1)
+    viol = np.maximum(0.0, np.maximum((X - hi) / scale, (lo - X) / scale))
     np.testing.assert_allclose(res.slack, viol, atol=1e-7)
-    assert np.all(res.slack > 0.5)
-    # state 0 has the larger scaled violation, so it is driven at the limit
+    assert np.all(res.slack[:, 0] > 0.5) and np.all(res.slack[:9, 1] > 0.1)  # x_j = (3 - 0.1 j, -2 + 0.1 j)
+    # each state pays for its own violation, so each is driven at its input limit towards its bound
+    # (with one slack per node for both, the smaller scaled violation was free)
     np.testing.assert_allclose(res.U[:, 0], -0.1, atol=1e-8)
+    np.testing.assert_allclose(res.U[:, 1], 0.1, atol=1e-8)
 
 
 def test_soft_bound_inactive_gives_zero_slack_and_unconstrained_solution() -> None:
@@ -219,9 +225,11 @@ def test_soft_bound_inactive_gives_zero_slack_and_unconstrained_solution() -> No
     _, free = _solve_mpc(Ad, Bd, q, r, N, x0, P)
     assert np.max(np.abs(free.X[:, [0, 2]])) < 1.0  # the bounds below are not touched
     _, soft = _solve_mpc(Ad, Bd, q, r, N, x0, P, soft_index=(0, 2), soft_scale=np.array([1.0, 0.05]))
-    # default soft bounds are +-inf (1e30): set finite, inactive ones in a fresh problem
+    # default soft bounds are +-inf (1e30): set finite, inactive ones in a fresh problem. (With the
+    # default slack weights (1e4, 1e3) ADMM stalls 2e-7 short of this answer at tolerances below 1e-8,
+    # as the layout before per-component slacks did with (1e4, 10): (1e2, 1e3) converges in 220.)
     qp = LtvMpcQp(n, m, N, np.tile(q, (N, 1)), np.tile(r, (N, 1)), np.full(m, -np.inf), np.full(m, np.inf),
-                  P_N=P, soft_index=(0, 2), soft_scale=np.array([1.0, 0.05]), settings=TIGHT)
+                  P_N=P, soft_index=(0, 2), soft_scale=np.array([1.0, 0.05]), slack_weight=(1e2, 1e3), settings=TIGHT)
     qp.set_soft_bounds(np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
     res = qp.solve(np.broadcast_to(Ad, (N, n, n)), np.broadcast_to(Bd, (N, n, m)), np.zeros((N, n)), x0,
                    np.zeros((N, n)), np.zeros((N, m)))
@@ -229,6 +237,82 @@ def test_soft_bound_inactive_gives_zero_slack_and_unconstrained_solution() -> No
         assert r_.ok
         assert np.max(np.abs(r_.slack)) <= 1e-9
         np.testing.assert_allclose(r_.U, free.U, atol=1e-8)
+
+
+# --- rate components (the vertical speed from the down position) ------------------------------
+
+
+def test_rate_rows_are_the_mean_rate_over_each_step() -> None:
+    """The soft rows of a rate component, against a hand-built dense matrix on a non-uniform grid.
+
+    Row pair of node j, component k: ``y - sc s <= hi`` and ``y + sc s >= lo`` with ``y = x_j[i]`` or
+    ``(x_j[i] - x_{j-1}[i]) / dt_{j-1}``; at node 1 the known ``x_0[i] / dt_0`` is moved to the bounds.
+    """
+    n, m, N = 3, 1, 6
+    dt = 0.1 * 1.3 ** np.arange(N)
+    soft, scale, rate = (2, 1), np.array([0.5, 2.0]), (True, False)
+    qp = LtvMpcQp(n, m, N, np.ones((N, n)), np.ones((N, m)), np.full(m, -1.0), np.full(m, 1.0),
+                  soft_index=soft, soft_scale=scale, soft_rate=rate, dt=dt)
+    L = qp.layout
+    rng = np.random.default_rng(11)
+    z = rng.normal(size=L.n_z)
+    X = z[L.ix : L.iu].reshape(N, n)
+    S = z[L.isl : L.ia].reshape(N, 2)
+    got = (L.A @ z)[L.r_soft[0] : L.r_soft[1]].reshape(N, 2, 2)  # node, component, (upper, lower)
+    x_prev = np.vstack([np.zeros(n), X[:-1]])  # x_0 enters through the bounds, not the matrix
+    y = np.column_stack([(X[:, 2] - x_prev[:, 2]) / dt, X[:, 1]])
+    np.testing.assert_allclose(got[:, :, 0], y - scale * S, rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(got[:, :, 1], y + scale * S, rtol=1e-14, atol=1e-14)
+    # the bounds of node 1's rate rows carry x_0 / dt_0 once a sample is written
+    lo, hi = np.array([-1.0, -5.0]), np.array([2.0, 5.0])
+    qp.set_soft_bounds(lo, hi)
+    x0 = np.array([0.0, 0.0, 0.7])
+    qp.solve(np.broadcast_to(np.eye(n), (N, n, n)), np.ones((N, n, m)), np.zeros((N, n)), x0,
+             np.zeros((N, n)), np.zeros((N, m)))
+    a = L.r_soft[0]
+    assert qp._u[a] == pytest.approx(hi[0] + 0.7 / dt[0]) and qp._l[a + 1] == pytest.approx(lo[0] + 0.7 / dt[0])
+    assert qp._u[a + 2] == hi[1] and qp._u[a + 4] == hi[0]  # node 1's state row, node 2's rate row
+
+
+def test_rate_bound_slack_closed_form_when_violation_is_forced() -> None:
+    """A climbing double integrator against a soft climb-rate bound it cannot meet at once.
+
+    ``x = [z, w]``: ``w_{j+1} = w_j + dt_j u_j``, ``z_{j+1} = z_j + dt_j w_j + dt_j^2 u_j / 2``, ``|u| <= a``,
+    ``w_0 = 3``, soft bound ``(z_{j+1} - z_j) / dt_j <= 1`` on a geometric grid. Braking at ``-a``
+    throughout is optimal while the bound is violated, so the mean rate over step j is
+    ``3 - a (t_j + dt_j / 2)`` (``t_j`` the start of the step) and the slack is its excess over 1
+    divided by the slack unit. (Slack weights (1e2, 1e3): with the default (1e4, 1e3) and active
+    slacks, ADMM under the fixed equilibration does not reach 1e-10 within 50,000 iterations.)
+    """
+    N, a_max, unit = 12, 0.5, 0.25
+    dt = 0.2 * 1.15 ** np.arange(N)
+    Ad = np.array([[[1.0, d], [0.0, 1.0]] for d in dt])
+    Bd = np.array([[[0.5 * d * d], [d]] for d in dt])
+    qp = LtvMpcQp(2, 1, N, np.full((N, 2), 1e-2), np.full((N, 1), 1e-2), np.array([-a_max]), np.array([a_max]),
+                  soft_index=(0,), soft_scale=np.array([unit]), soft_rate=(True,), dt=dt, slack_weight=(1e2, 1e3),
+                  settings=TIGHT)
+    qp.set_soft_bounds(np.array([-1e3]), np.array([1.0]))
+    res = qp.solve(Ad, Bd, np.zeros((N, 2)), np.array([0.0, 3.0]), np.zeros((N, 2)), np.zeros((N, 1)))
+    assert res.ok
+    t_start = np.concatenate([[0.0], np.cumsum(dt)[:-1]])
+    mean_rate = 3.0 - a_max * (t_start + 0.5 * dt)
+    violated = np.flatnonzero(mean_rate > 1.0)
+    braking = violated[:-1]  # the last violated step may already brake less
+    assert braking.size >= 5
+    np.testing.assert_allclose(res.U[braking, 0], -a_max, atol=1e-7)
+    np.testing.assert_allclose(res.slack[braking, 0], (mean_rate[braking] - 1.0) / unit, atol=1e-6)
+    # and the slack is the plan's own rate excess, step by step
+    plan_rate = np.diff(res.X[:, 0]) / dt
+    np.testing.assert_allclose(res.slack[:, 0], np.maximum(plan_rate - 1.0, 0.0) / unit, atol=1e-6)
+
+
+def test_a_rate_component_needs_the_step_lengths() -> None:
+    with pytest.raises(ValueError, match="step lengths"):
+        LtvMpcQp(2, 1, 4, np.ones((4, 2)), np.ones((4, 1)), np.array([-1.0]), np.array([1.0]),
+                 soft_index=(0,), soft_rate=(True,))
+    with pytest.raises(ValueError, match="one per softened component"):
+        LtvMpcQp(2, 1, 4, np.ones((4, 2)), np.ones((4, 1)), np.array([-1.0]), np.array([1.0]),
+                 soft_index=(0, 1), soft_rate=(True,), dt=np.ones(4))
 
 
 # --- value updates on the fixed pattern --------------------------------------------------------

@@ -1,18 +1,22 @@
 """Sparse LTV-MPC quadratic program on OSQP: set up once, then value updates only.
 
 Decision vector ``z = [x_1 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, a_1 .. a_N]`` with
-``u`` the (scaled) input deviation the MPC solves for, ``s_j >= 0`` one slack per
-node that softens the state bounds of that node and ``a_j >= 0`` one slack per node
-that softens the keep-out constraints of that node. The problem::
+``u`` the (scaled) input deviation the MPC solves for, ``s_j >= 0`` the slacks of node j
+that soften its state bounds (one per softened component ``k``, so that no component's
+violation buys another's) and ``a_j >= 0`` one slack per node that softens the keep-out
+constraints of that node. The problem::
 
     min  sum_j (x_j - r_j)' Q_j (x_j - r_j) + (x_N - r_N)' P_N (x_N - r_N)
-         + sum_j (u_j - ur_j)' R_j (u_j - ur_j) + sum_j (w_s s_j^2 + l_s s_j)
+         + sum_j (u_j - ur_j)' R_j (u_j - ur_j) + sum_jk (w_s,k s_jk^2 + l_s,k s_jk)
          + sum_j (w_a a_j^2 + l_a a_j)
     s.t. x_{j+1} = Ad_j x_j + Bd_j u_j + e_j                (x_0 given)
          u_lo <= u_j <= u_hi
-         lo_k - sc_k s_j <= x_j[k] <= hi_k + sc_k s_j      (soft state bounds)
+         lo_jk - sc_k s_jk <= y_jk <= hi_jk + sc_k s_jk     (soft state bounds)
          n_ij' x_j[pos] + a_j >= b_ij                        (keep-out, i = 1..K)
-         s_j >= 0, a_j >= 0
+         s_jk >= 0, a_j >= 0
+
+where ``y_jk`` is the state ``x_j[i_k]`` or, for a rate component, its mean rate over the step
+``(x_j[i_k] - x_{j-1}[i_k]) / dt_{j-1}`` (:class:`fmu_src.mpc.qp_layout.QpLayout`).
 
 The sparsity pattern of every matrix is fixed at construction; a solve only
 writes values (``Ad``, ``Bd``, references, bounds) into preallocated arrays through
@@ -114,8 +118,8 @@ class QpResult:
         Predicted states including ``x_0``.
     U : numpy.ndarray, shape (N, n_u)
         Decision inputs.
-    slack : numpy.ndarray, shape (N,)
-        State-bound slacks.
+    slack : numpy.ndarray, shape (N, n_soft)
+        State-bound slacks, in slack units (``soft_scale``), per node and softened component.
     keepout_slack : numpy.ndarray, shape (N,)
         Keep-out slacks, m.
     iterations : int
@@ -153,11 +157,17 @@ class LtvMpcQp:
     P_N : numpy.ndarray, shape (n_x, n_x), optional
         Full terminal weight replacing ``diag(Q[N-1])``.
     soft_index : sequence of int
-        State components with soft bounds (may be empty).
+        The state of each softened component (may be empty).
     soft_scale : numpy.ndarray, shape (len(soft_index),)
         Units of one slack unit for each softened component.
-    slack_weight : tuple of float
-        ``(quadratic, linear)`` penalty of the state-bound slacks.
+    slack_weight : tuple of (float or numpy.ndarray of shape (len(soft_index),))
+        ``(quadratic, linear)`` penalty of one slack unit of the state bounds, for every
+        component or per component.
+    soft_rate : sequence of bool, optional
+        Per softened component: it bounds the state's mean rate over each step (True) instead
+        of the state (:class:`fmu_src.mpc.qp_layout.QpLayout`).
+    dt : numpy.ndarray, shape (N,), optional
+        Step lengths, s; needed with a rate component.
     n_keepout : int
         Keep-out rows per node (``K``); 0 for none. Rows with ``b = -inf`` are inactive.
     keepout_slack_weight : tuple of float
@@ -191,11 +201,19 @@ class LtvMpcQp:
         pos_index: tuple[int, int, int] = (0, 1, 2),
         settings: dict | None = None,
         nominal: tuple[np.ndarray, np.ndarray] | None = None,
+        soft_rate: tuple[bool, ...] | None = None,
+        dt: np.ndarray | None = None,
     ) -> None:
         self.n_x, self.n_u, self.N = n_x, n_u, N
         self.soft_index = np.asarray(soft_index, int)
         self.soft_scale = np.ones(len(self.soft_index)) if soft_scale is None else np.asarray(soft_scale, float)
-        L = self.layout = QpLayout(n_x, n_u, N, self.soft_index, self.soft_scale, n_keepout, pos_index)
+        L = self.layout = QpLayout(n_x, n_u, N, self.soft_index, self.soft_scale, n_keepout, pos_index, soft_rate, dt)
+        self.n_soft = L.n_soft
+        # Rate components bound (x_1 - x_0) / dt_0 at node 1: the known x_0 moves to the bounds.
+        self._rate_k = np.flatnonzero(L.soft_rate)
+        self._rate_x0 = 0.0 if dt is None else 1.0 / float(np.asarray(dt)[0])
+        self._soft_lo = np.full((N, self.n_soft), -_OSQP_INF)
+        self._soft_hi = np.full((N, self.n_soft), _OSQP_INF)
         self.ix, self.iu, self.isl, self.ia, self.n_z, self.n_c = L.ix, L.iu, L.isl, L.ia, L.n_z, L.n_c
         self.n_ko = L.n_ko
         self.r_dyn, self.r_u, self.r_soft, self.r_ko, self.r_slack = L.r_dyn, L.r_u, L.r_soft, L.r_ko, L.r_slack
@@ -206,7 +224,7 @@ class LtvMpcQp:
         self._R = np.asarray(R, float).reshape(N, n_u).copy()
         self._P_N = np.diag(self._Q[-1]) if P_N is None else np.asarray(P_N, float)
         P = L.cost_matrix(self._Q, self._R, self._P_N, slack_weight[0], keepout_slack_weight[0])
-        self._slack_lin = slack_weight[1]
+        self._slack_lin = np.tile(np.broadcast_to(np.asarray(slack_weight[1], float), (self.n_soft,)), N)
         self._ko_lin = keepout_slack_weight[1]
 
         # --- constraints: the layout's pattern; a sample writes values only ---------------------
@@ -300,13 +318,16 @@ class LtvMpcQp:
         self._l[a:b] = np.maximum(lower.ravel(), -_OSQP_INF)
 
     def set_soft_bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
-        """Set the soft state bounds, arrays of shape (len(soft_index),) or (N, len(soft_index))."""
-        n_soft = len(self.soft_index)
-        lo = np.broadcast_to(lo, (self.N, n_soft))
-        hi = np.broadcast_to(hi, (self.N, n_soft))
+        """Set the soft state bounds, arrays of shape (len(soft_index),) or (N, len(soft_index)).
+
+        Row ``j`` bounds node ``j + 1``; for a rate component, the rate over the step into it.
+        """
+        n_soft = self.n_soft
+        self._soft_lo = np.array(np.broadcast_to(lo, (self.N, n_soft)), float)
+        self._soft_hi = np.array(np.broadcast_to(hi, (self.N, n_soft)), float)
         a, _ = self.r_soft
-        self._u[a : a + 2 * self.N * n_soft : 2] = hi.ravel()
-        self._l[a + 1 : a + 2 * self.N * n_soft : 2] = lo.ravel()
+        self._u[a : a + 2 * self.N * n_soft : 2] = self._soft_hi.ravel()
+        self._l[a + 1 : a + 2 * self.N * n_soft : 2] = self._soft_lo.ravel()
 
     def solve(
         self,
@@ -377,7 +398,7 @@ class LtvMpcQp:
             ok=ok,
             X=X,
             U=z[self.iu : self.isl].reshape(N, n_u),
-            slack=z[self.isl : self.ia],
+            slack=z[self.isl : self.ia].reshape(N, self.n_soft),
             keepout_slack=z[self.ia :],
             iterations=int(info.iter),
             update_time=t_update,
@@ -401,6 +422,11 @@ class LtvMpcQp:
         a, b = self.r_dyn
         self._l[a:b] = rhs.ravel()
         self._u[a:b] = rhs.ravel()
+        if self._rate_k.size:  # rate rows of node 1: x_1 / dt_0 within the bounds + x_0 / dt_0
+            rows = self.r_soft[0] + 2 * self._rate_k
+            shift = x0[self.soft_index[self._rate_k]] * self._rate_x0
+            self._u[rows] = self._soft_hi[0, self._rate_k] + shift
+            self._l[rows + 1] = self._soft_lo[0, self._rate_k] + shift
         qx = -(self._Q * x_ref)
         qx[-1] = -(self._P_N @ x_ref[-1])
         self._q[self.ix : self.iu] = qx.ravel()
@@ -476,7 +502,7 @@ class LtvMpcQp:
             ok=False,
             X=X,
             U=np.zeros((N, n_u)),
-            slack=np.zeros(N),
+            slack=np.zeros((N, self.n_soft)),
             keepout_slack=np.zeros(N),
             iterations=0,
             solve_time=0.0,

@@ -1,9 +1,15 @@
 """The sparsity layout of the LTV-MPC QP: where every decision variable, row and value goes.
 
 Decision vector ``z = [x_1 .. x_N, u_0 .. u_{N-1}, s_1 .. s_N, a_1 .. a_N]`` (states,
-scaled input deviations, state-bound slacks, keep-out slacks). Constraint rows, in order:
-the dynamics, the input bounds, the soft state bounds (upper then lower row per softened
-component and node), the keep-out rows (``K`` per node) and the slacks' non-negativity.
+scaled input deviations, state-bound slacks ``s_j`` with one entry per softened component,
+keep-out slacks). Constraint rows, in order: the dynamics, the input bounds, the soft state
+bounds (upper then lower row per softened component and node), the keep-out rows (``K`` per
+node) and the slacks' non-negativity.
+
+A softened component is a state of the node, ``x_j[i]``, or (a *rate* component) the
+difference of a state between consecutive nodes over the step, ``(x_j[i] - x_{j-1}[i]) /
+dt_{j-1}``: the mean rate of that state over the step (the vertical speed from the down
+position). At node 1 the known ``x_0[i]`` moves to the bounds (:class:`fmu_src.mpc.qp.LtvMpcQp`).
 
 The pattern is fixed at construction. The entries that change every sample (``-Ad_j``,
 ``-Bd_j`` and the keep-out normals) are located once in the CSC data array of ``A``, so
@@ -25,18 +31,26 @@ class QpLayout:
     n_x, n_u, N : int
         State and input sizes, horizon steps.
     soft_index : sequence of int
-        State components with soft bounds.
+        The state of each softened component.
     soft_scale : numpy.ndarray, shape (len(soft_index),)
         Units of one slack unit for each softened component.
     n_keepout : int
         Keep-out rows per node (``K``).
     pos_index : tuple of int
         The three state components the keep-out normals multiply (position).
+    soft_rate : sequence of bool, optional
+        Per softened component: it is the rate ``(x_j[i] - x_{j-1}[i]) / dt_{j-1}`` (True) or the
+        state ``x_j[i]`` (False, the default for all).
+    dt : numpy.ndarray, shape (N,), optional
+        Step lengths of the grid, s; needed with a rate component.
 
     Attributes
     ----------
+    n_soft : int
+        Number of softened components (slacks per node).
     ix, iu, isl, ia : int
-        Offsets of the states, inputs, state-bound slacks and keep-out slacks in ``z``.
+        Offsets of the states, inputs, state-bound slacks (node-major, ``isl + j * n_soft + k``
+        for node ``j + 1`` and component ``k``) and keep-out slacks in ``z``.
     n_z, n_c : int
         Numbers of decision variables and constraint rows.
     r_dyn, r_u, r_soft, r_ko, r_slack : tuple of int
@@ -62,13 +76,21 @@ class QpLayout:
         soft_scale: np.ndarray,
         n_keepout: int,
         pos_index: tuple[int, int, int] = (0, 1, 2),
+        soft_rate: tuple[bool, ...] | None = None,
+        dt: np.ndarray | None = None,
     ) -> None:
         self.n_x, self.n_u, self.N = n_x, n_u, N
-        n_soft = len(soft_index)
+        self.n_soft = n_soft = len(soft_index)
+        rate = np.zeros(n_soft, bool) if soft_rate is None else np.asarray(soft_rate, bool)
+        if rate.shape != (n_soft,):
+            raise ValueError(f"soft_rate has {rate.size} entries; one per softened component ({n_soft}) expected")
+        if rate.any() and (dt is None or np.shape(dt) != (N,) or not np.all(np.asarray(dt) > 0.0)):
+            raise ValueError("a rate component needs the N positive step lengths dt")
+        self.soft_rate = rate
         nX, nU = N * n_x, N * n_u
         self.n_ko = K = int(n_keepout)
-        self.ix, self.iu, self.isl, self.ia = 0, nX, nX + nU, nX + nU + N
-        self.n_z = nX + nU + 2 * N
+        self.ix, self.iu, self.isl, self.ia = 0, nX, nX + nU, nX + nU + N * n_soft
+        self.n_z = nX + nU + N * n_soft + N
 
         # Build the pattern with unique ids for the changing entries, then map the ids.
         rows, cols, vals = [], [], []
@@ -108,13 +130,21 @@ class QpLayout:
         add(r + np.arange(nU), self.iu + np.arange(nU), np.ones(nU))
         self.r_u = (r, r + nU)
         r += nU
-        # Soft state bounds: upper rows (x - sc s <= hi) then lower rows (x + sc s >= lo).
+        # Soft state bounds: upper rows (y - sc s <= hi) then lower rows (y + sc s >= lo), with
+        # y = x_j[i], or (x_j[i] - x_{j-1}[i]) / dt_{j-1} for a rate (x_0 is known: only x_1 at node 1).
         self.r_soft = (r, r + 2 * N * n_soft)
         for j in range(N):
             for k, (idx, sc) in enumerate(zip(soft_index, soft_scale)):
                 ru = r + 2 * (j * n_soft + k)
-                add([ru, ru], [self.ix + j * n_x + idx, self.isl + j], [1.0, -sc])
-                add([ru + 1, ru + 1], [self.ix + j * n_x + idx, self.isl + j], [1.0, sc])
+                col_s = self.isl + j * n_soft + k
+                on, coef = [self.ix + j * n_x + idx], [1.0]  # the columns of y and their coefficients
+                if rate[k]:
+                    coef = [1.0 / float(dt[j])]
+                    if j >= 1:
+                        on.append(self.ix + (j - 1) * n_x + idx)
+                        coef.append(-1.0 / float(dt[j]))
+                add([ru] * (len(on) + 1), [*on, col_s], [*coef, -sc])
+                add([ru + 1] * (len(on) + 1), [*on, col_s], [*coef, sc])
         r += 2 * N * n_soft
         # Keep-out rows (j, i): n_ij' p_j + a_j >= b_ij, normals are placeholders.
         self.r_ko = (r, r + N * K)
@@ -130,9 +160,10 @@ class QpLayout:
                 add([rr], [self.ia + j], [1.0])
         r += N * K
         # Slack non-negativity (both sets).
-        add(r + np.arange(2 * N), self.isl + np.arange(2 * N), np.ones(2 * N))
-        self.r_slack = (r, r + 2 * N)
-        r += 2 * N
+        n_sl = N * n_soft + N
+        add(r + np.arange(n_sl), self.isl + np.arange(n_sl), np.ones(n_sl))
+        self.r_slack = (r, r + n_sl)
+        r += n_sl
         self.n_c = r
 
         rows_, cols_, vals_ = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
@@ -159,7 +190,7 @@ class QpLayout:
         Q: np.ndarray,
         R: np.ndarray,
         P_N: np.ndarray,
-        slack_weight: float,
+        slack_weight: float | np.ndarray,
         keepout_slack_weight: float,
     ) -> sp.csc_matrix:
         """Upper triangle of the (constant) Hessian, shape (n_z, n_z).
@@ -172,13 +203,16 @@ class QpLayout:
             Diagonal input weights.
         P_N : numpy.ndarray, shape (n_x, n_x)
             Terminal weight.
-        slack_weight, keepout_slack_weight : float
-            Quadratic penalties of the two slack sets.
+        slack_weight : float or numpy.ndarray, shape (n_soft,)
+            Quadratic penalty of the state-bound slacks (per component).
+        keepout_slack_weight : float
+            Quadratic penalty of the keep-out slacks.
         """
         N = self.N
         blocks = [sp.diags(Q[:-1].ravel())] if N > 1 else []
         blocks.append(sp.csc_matrix(P_N))
         blocks.append(sp.diags(R.ravel()))
-        blocks.append(sp.diags(np.full(N, slack_weight)))
+        if self.n_soft:
+            blocks.append(sp.diags(np.tile(np.broadcast_to(slack_weight, (self.n_soft,)), N).astype(float)))
         blocks.append(sp.diags(np.full(N, keepout_slack_weight)))
         return sp.triu(sp.block_diag(blocks, format="csc"), format="csc")
