@@ -483,17 +483,21 @@ class Limit:
     side: str
 
 
-#: The limits checked, one line each. Signals: ``phi``, ``theta`` (rad), ``airspeed`` (m/s),
-#: ``climb_rate = -v_n_z`` and ``descent_rate = v_n_z`` (m/s, both positive in their own sense).
-#: A limit whose parameter the controller does not have is not checked.
+#: The limits checked, one line each: every protection of the controller
+#: (:class:`fmu_src.mpc.settings.Limits`). Signals: ``phi``, ``theta`` (rad), ``airspeed`` (the
+#: plant's true airspeed, gusts included, m/s), ``climb_rate = -v_n_z`` and ``descent_rate = v_n_z``
+#: (the recorded vertical speed over ground, m/s, both positive in their own sense). The minimum
+#: airspeed is ``speed_min`` (the controller refuses one below the stall margin at the bank limit);
+#: ``stall`` is the airspeed below the declared 1-g stall speed. A limit whose parameter the
+#: controller does not have is not checked.
 LIMITS: tuple[Limit, ...] = (
     Limit("bank", "phi", "bank_max", "abs"),
     Limit("pitch", "theta", "pitch_max", "abs"),
     Limit("speed_low", "airspeed", "speed_min", "below"),
     Limit("speed_high", "airspeed", "speed_max", "above"),
-    Limit("airspeed_min", "airspeed", "airspeed_min", "below"),
-    Limit("climb_rate", "climb_rate", "climb_rate_max", "above"),
-    Limit("descent_rate", "descent_rate", "descent_rate_max", "above"),
+    Limit("stall", "airspeed", "stall_speed", "below"),
+    Limit("climb_rate", "climb_rate", "vs_climb_max", "above"),
+    Limit("descent_rate", "descent_rate", "vs_descent_max", "above"),
 )
 
 

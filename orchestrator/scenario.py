@@ -74,7 +74,7 @@ from pathlib import Path
 from typing import Any
 
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES, MAX_WAYPOINTS, PLANT_VARIABLES, value_problem
-from fmu_src.mpc.settings import WIND_MAX
+from fmu_src.mpc.settings import WIND_MAX, min_airspeed_floor
 
 ORDERINGS = ("gauss-seidel", "jacobi")
 PLANT_KINDS = ("fmu", "python")
@@ -412,7 +412,8 @@ def speed_band(controller: dict[str, float]) -> tuple[float, float, float]:
 
 
 def check_speed_envelope(ac: Aircraft, where: str) -> None:
-    """The aircraft's initial speed within its controller's speed band, the command strictly inside.
+    """The aircraft's initial speed within its controller's speed band, the command strictly inside,
+    and the band's minimum airspeed above the stall floor (:func:`fmu_src.mpc.settings.min_airspeed_floor`).
 
     Parameters
     ----------
@@ -430,6 +431,16 @@ def check_speed_envelope(ac: Aircraft, where: str) -> None:
             f"{where}: aircraft '{ac.name}' would have speed_cmd = {cmd:g} and initial speed {ac.speed:g} m/s "
             f"with speed_min = {lo:g}, speed_max = {hi:g}: need speed_min < speed_cmd < speed_max and "
             "speed_min <= speed <= speed_max"
+        )
+    stall, margin, bank = (
+        float(ac.controller.get(k, _CTRL_DEFAULT[k])) for k in ("stall_speed", "stall_margin", "bank_max")
+    )
+    floor = min_airspeed_floor(stall, margin, bank)
+    if lo < floor:
+        raise ScenarioError(
+            f"{where}: aircraft '{ac.name}' would have speed_min = {lo:g} m/s, below stall_margin * stall_speed / "
+            f"sqrt(cos bank_max) = {margin:g} * {stall:g} / sqrt(cos {bank:g}) = {floor:.2f} m/s (the stall margin "
+            "at the bank limit)"
         )
 
 

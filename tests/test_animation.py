@@ -26,8 +26,9 @@ INTR_R = 30.0
 # uav1 flies north along east = 0 at 1000 m; uav2 flies east along north = 0 and climbs
 # 2 m/s through 1000 m: they cross at the origin at t = 50 s, |p1 - p2| = |t - 50| sqrt(804).
 # A cylinder stands at (300, 600); a sphere intruder flies west along north = 500 at 1100 m.
-#: The synthetic speed lies below the default speed band, so the scenario widens it.
-SLOW = {"speed_min": 0.5 * SPEED, "speed_cmd": SPEED}
+#: The synthetic speed lies below the default speed band, so the scenario widens it, for an aircraft
+#: that stalls at 6 m/s (the minimum airspeed keeps the stall margin at the bank limit: 9.3 m/s).
+SLOW = {"speed_min": 0.5 * SPEED, "speed_cmd": SPEED, "stall_speed": 6.0}
 SCENARIO = {
     "name": "synthetic",
     "description": "two crossing aircraft, a tower and an intruder",

@@ -200,7 +200,7 @@ def test_a_bank_trace_beyond_the_limit_in_3_samples() -> None:
         "speed_low": (1, 49.0),
         "speed_high": (0, 75.0),
     }
-    assert unchecked == ["airspeed_min", "climb_rate", "descent_rate"]  # no such parameters (yet)
+    assert unchecked == ["stall", "climb_rate", "descent_rate"]  # no parameter given, or no signal
 
 
 def test_a_new_limit_is_one_line_of_the_table() -> None:
@@ -208,16 +208,24 @@ def test_a_new_limit_is_one_line_of_the_table() -> None:
     climb = np.zeros(n)
     climb[[3, 4]] = [6.0, 7.5]
     signals = {"airspeed": np.full(n, 60.0), "climb_rate": climb, "descent_rate": -climb}
-    params = {"airspeed_min": 62.0, "climb_rate_max": 5.0, "descent_rate_max": 4.0}
+    params = {"stall_speed": 62.0, "vs_climb_max": 5.0, "vs_descent_max": 4.0}
     checked, unchecked = fp.limit_exceedances(signals, params)
     got = {x.name: (x.samples, x.worst) for x in checked}
-    assert got == {"airspeed_min": (n, 60.0), "climb_rate": (2, 7.5), "descent_rate": (0, 0.0)}
+    assert got == {"stall": (n, 60.0), "climb_rate": (2, 7.5), "descent_rate": (0, 0.0)}
     assert unchecked == ["bank", "pitch", "speed_low", "speed_high"]
     table = [*fp.LIMITS, fp.Limit("sideways", "airspeed", "airspeed_cap", "above")]
     checked, _ = fp.limit_exceedances(signals, {**params, "airspeed_cap": 59.0}, table)
     assert checked[-1].name == "sideways" and checked[-1].samples == n
     with pytest.raises(ValueError, match="side"):
-        fp.limit_exceedances(signals, params, [fp.Limit("x", "airspeed", "airspeed_min", "beyond")])
+        fp.limit_exceedances(signals, params, [fp.Limit("x", "airspeed", "stall_speed", "beyond")])
+
+
+def test_every_protection_of_the_controller_is_a_limit() -> None:
+    """Each protection parameter of the controller's table is checked by a line of LIMITS."""
+    names = {v.name for v in CONTROLLER_VARIABLES if v.causality == "parameter"}
+    protections = {"bank_max", "pitch_max", "speed_min", "speed_max", "stall_speed", "vs_climb_max", "vs_descent_max"}
+    assert protections <= names
+    assert {lim.parameter for lim in fp.LIMITS} == protections
 
 
 # --- through metrics.py ------------------------------------------------------------------------
@@ -282,7 +290,7 @@ def test_default_scenario_flight_path_metrics(default_run: RunResult, tmp_path) 
     m = run_metrics(default_run)
     a = m["aircraft"]["uav1"]
     assert a["limit_exceedances_total"] == 0
-    assert set(a["limit_exceedances"]) >= {"bank", "pitch", "speed_low", "speed_high"}
+    assert set(a["limit_exceedances"]) == {lim.name for lim in fp.LIMITS} and a["limits_unchecked"] == []
     assert [x["leg"] for x in a["turns"]] == [1, 2, 3]  # the switch to "mission complete" is no turn
     assert [x["leg"] for x in a["legs"]] == [0, 1, 2, 3]
     assert all(x["overshoot"] >= 0.0 and x["counter_bank"] >= 0.0 for x in a["turns"])

@@ -4,8 +4,8 @@ Every value that reaches the controller or the plant as a parameter (from the FM
 scenario file, ``--set`` on the command line, or a library call) is checked here, against
 its entry of the variable table (:mod:`fmu_src.fmi.variables`): type, finiteness and
 range by :func:`value_problem`, then the checks that span several parameters (the
-speed band, the waypoints). The result is a :class:`fmu_src.mpc.settings.ControllerConfig`;
-the maths never sees the table.
+speed band, the stall margin of the minimum airspeed, the waypoints). The result is a
+:class:`fmu_src.mpc.settings.ControllerConfig`; the maths never sees the table.
 """
 
 from __future__ import annotations
@@ -93,8 +93,9 @@ def controller_config(values: Mapping[str, object]) -> ControllerConfig:
     ------
     ConfigError
         As :func:`controller_values`; also an inconsistent airframe, ``wp_count`` above
-        :data:`MAX_WAYPOINTS`, two consecutive waypoints less than 1 m apart horizontally, or a
-        ``speed_cmd`` outside the open band ``(speed_min, speed_max)``.
+        :data:`MAX_WAYPOINTS`, two consecutive waypoints less than 1 m apart horizontally, a
+        ``speed_cmd`` outside the open band ``(speed_min, speed_max)``, or a ``speed_min`` below
+        ``stall_margin * stall_speed / sqrt(cos bank_max)`` (the stall margin at the bank limit).
     """
     v = controller_values(values)
     try:
@@ -117,11 +118,20 @@ def controller_config(values: Mapping[str, object]) -> ControllerConfig:
             f"speed_cmd = {speed_cmd} m/s must lie strictly between speed_min = {v['speed_min']} "
             f"and speed_max = {v['speed_max']} m/s"
         )
+    limits = _settings(Limits, v)
+    stall_floor = limits.speed_floor
+    if limits.speed_min < stall_floor:
+        raise ConfigError(
+            f"speed_min = {v['speed_min']} m/s is below stall_margin x the stall speed at the bank limit, "
+            f"stall_margin * stall_speed / sqrt(cos bank_max) = {v['stall_margin']} * {v['stall_speed']} / "
+            f"sqrt(cos {v['bank_max']}) = {stall_floor:.2f} m/s: raise speed_min, or lower bank_max, "
+            "stall_margin or stall_speed"
+        )
     return ControllerConfig(
         airframe=airframe,
         mpc=_settings(MpcSettings, v),
         weights=_settings(Weights, v),
-        limits=_settings(Limits, v),
+        limits=limits,
         avoidance=_settings(AvoidanceSettings, v),
         mission=Mission(
             waypoints_ned=waypoints,

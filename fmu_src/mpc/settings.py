@@ -8,6 +8,7 @@ the defaults live (the table's start values). A library user can build them dire
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,16 +99,30 @@ class Weights:
 
 @dataclass(frozen=True)
 class Limits:
-    """Flight-envelope bounds of the MPC (soft state bounds) and of the guidance.
+    """The flight envelope (the protections) and the guidance's climb angle.
+
+    The protections hold on the airspeed from the wind the controller is given, whatever
+    ``speed_mode``; they come before the keep-out constraints, which come before the mission
+    (:mod:`fmu_src.mpc.protection`).
 
     Attributes
     ----------
     speed_min, speed_max : float
-        Body-x speed band, m/s.
+        Minimum and maximum airspeed, m/s. ``speed_min`` keeps the stall margin (see
+        ``stall_margin``).
     bank_max, pitch_max : float
         Largest |roll| and |pitch|, rad.
     climb_angle_max : float
         Largest flight-path angle of the altitude reference, rad.
+    stall_speed : float
+        Stall speed of the airframe in level flight (1 g), m/s: a declared property, since the
+        plant has no aerodynamic stall model.
+    stall_margin : float
+        Factor by which ``speed_min`` must exceed the stall speed at the bank limit (a level
+        turn at ``bank_max`` stalls at ``stall_speed / sqrt(cos bank_max)``).
+    vs_climb_max, vs_descent_max : float
+        Largest climb and descent rate, m/s (both positive; vertical speed over ground,
+        ``-v_n_z`` and ``v_n_z``).
     """
 
     speed_min: float
@@ -115,6 +130,34 @@ class Limits:
     bank_max: float
     pitch_max: float
     climb_angle_max: float
+    stall_speed: float
+    stall_margin: float
+    vs_climb_max: float
+    vs_descent_max: float
+
+    @property
+    def speed_floor(self) -> float:
+        """The least ``speed_min`` allowed, :func:`min_airspeed_floor` of these limits, m/s."""
+        return min_airspeed_floor(self.stall_speed, self.stall_margin, self.bank_max)
+
+
+def min_airspeed_floor(stall_speed: float, stall_margin: float, bank_max: float) -> float:
+    """The least minimum airspeed that keeps the stall margin at the bank limit, m/s.
+
+    A level coordinated turn at bank ``phi`` has the load factor ``1 / cos(phi)``, so it stalls
+    at ``stall_speed / sqrt(cos(phi))``; the minimum airspeed must be ``stall_margin`` times that
+    at ``phi = bank_max``, since the protections allow both at once.
+
+    Parameters
+    ----------
+    stall_speed : float
+        Stall speed in level flight (1 g), m/s.
+    stall_margin : float
+        Factor >= 1.
+    bank_max : float
+        Bank limit, rad, below pi/2.
+    """
+    return stall_margin * stall_speed / math.sqrt(math.cos(bank_max))
 
 
 @dataclass(frozen=True)
