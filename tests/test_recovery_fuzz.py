@@ -153,7 +153,7 @@ def test_qp_update_rejected_by_osqp_is_not_solved() -> None:
     """Lower bound above the upper one: OSQP's own data check refuses the update."""
     ctrl = build_controller({})
     q = ctrl.qp
-    q.set_soft_bounds(np.array([100.0, 0.5, 0.5]), np.array([50.0, -0.5, -0.5]))
+    q.set_soft_bounds(np.array([100.0, 0.5, 0.5, 5.0]), np.array([50.0, -0.5, -0.5, -5.0]))
     a, _ = q.r_u
     q._l[a] = 5.0
     q._u[a] = -5.0

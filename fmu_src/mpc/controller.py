@@ -21,7 +21,11 @@ One sample (:meth:`MpcController.step`), stage by stage:
    first move is applied and the plan (:mod:`.plan`) is kept for the next sample; a cold start
    solves twice, the second time along its own first plan;
 8. **plan check and fallback** (:mod:`.gate`, :mod:`.fallback`): a plan its own model does not
-   reproduce, or a failed solve, gives the shifted previous plan, then the wings-level recovery.
+   reproduce, or a failed solve, gives the shifted previous plan, then the wings-level recovery;
+9. **protections** (:mod:`.protection`): the command, solved or not, is limited so that the
+   airspeed, bank, pitch and vertical speed stay within the envelope over the next sample (the
+   QP's envelope rows, written along the same plan as the keep-out rows, shape the plan; this
+   holds the applied command).
 
 Data problems never raise; the status says what was applied.
 """
@@ -45,6 +49,7 @@ from fmu_src.mpc.kernels import default as default_kernels
 from fmu_src.mpc.nn import NnModel
 from fmu_src.mpc.plan import PlanMemory
 from fmu_src.mpc.prediction import PredictionModel
+from fmu_src.mpc.protection import SLACK_UNIT, SLACK_WEIGHT, SOFT_INDEX, SOFT_RATE, EnvelopeProtection, envelope_bounds
 from fmu_src.mpc.qp import LtvMpcQp, OsqpStatus, QpResult
 from fmu_src.mpc.sdc import position_attitude_jacobian
 from fmu_src.mpc.settings import PLAN_POINTS, ConfigError, ControllerConfig
@@ -52,7 +57,7 @@ from fmu_src.mpc.slots import MAX_OBSTACLES
 from fmu_src.mpc.status import Status
 from fmu_src.mpc.wind import SPEED_AIR, body_wind, wind_problem
 from plant.dynamics import rotation_nb
-from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_U, I_ZD, N_U, N_X, POS, VEL
+from plant.state import EUL, I_PHI, I_PSI, I_THETA, I_ZD, N_U, N_X, POS, VEL
 
 __all__ = ["ConfigError", "MpcController", "StepResult"]
 
@@ -90,6 +95,8 @@ class StepResult:
         Slot of that distance, -1 if none.
     avoidance_active : bool
         A keep-out constraint is binding (within 1 m) or violated in the plan.
+    protected : tuple of str
+        The protections that changed the command (:class:`fmu_src.mpc.protection.EnvelopeProtection`).
     """
 
     u: np.ndarray
@@ -110,6 +117,7 @@ class StepResult:
     min_predicted_separation: float = 1e9
     critical_slot: int = -1
     avoidance_active: bool = False
+    protected: tuple[str, ...] = ()
 
 
 @dataclass
@@ -157,12 +165,14 @@ class MpcController:
         self.speed_cmd = c.mission.speed_cmd
         self.waypoints = c.mission.waypoint_array()
         self.model = PredictionModel(p, c.mpc, self.grid.dt, nn, self.kernels)
-        self._u_min, self._u_max = p.u_min, p.u_max  # (6,) N, N m: the airframe makes them anew per call
         self.u_trim = self.model.trim(self.speed_cmd)
         self.estimator = DisturbanceEstimator(p, self.Ts, c.mpc.disturbance_gain, self.u_scale)
         self.keepout = KeepoutStage(c.avoidance, self.tau, self.kernels)
         self.plan = PlanMemory(self.grid)
-        self.fallback = FallbackPolicy(p, self.plan, self.u0, self.u_scale, self.u_trim, self.speed_cmd)
+        self.fallback = FallbackPolicy(
+            p, self.plan, self.u0, self.u_scale, self.u_trim, self.speed_cmd, c.mission.speed_mode
+        )
+        self.protection = EnvelopeProtection(p, c.limits, self.Ts)
         self.guid_cfg = GuidanceConfig(
             speed_cmd=self.speed_cmd,
             acceptance_radius=c.mission.acceptance_radius,
@@ -173,7 +183,6 @@ class MpcController:
         )
         self.speed_mode = c.mission.speed_mode
         self.qp = self._make_qp()
-        self._wind_b: np.ndarray | None = None  # wind in body axes the soft speed bounds hold, (N, 3)
         self._plan_idx = np.round(np.linspace(0, self.N, PLAN_POINTS)).astype(int)
         self._gate = MeasurementGate(p, min(math.ceil(GATE_HOLD_TIME / self.Ts - 1e-9), self.N - 2))
         # Plan steps flown open loop at most while the gate holds measurements.
@@ -182,7 +191,11 @@ class MpcController:
         self.reset_state()
 
     def _make_qp(self) -> LtvMpcQp:
-        """The QP: weights per second of the grid, the airframe's input bounds, soft speed and attitude bounds."""
+        """The QP: weights per second of the grid, the airframe's input bounds, the envelope rows.
+
+        The envelope rows (:mod:`fmu_src.mpc.protection`) bound the body-x airspeed, the bank, the
+        pitch and the vertical speed at every node, each with its own slack.
+        """
         c, p, N = self.config, self.airframe, self.N
         w = c.weights
         q_diag = np.zeros(N_X)
@@ -202,8 +215,11 @@ class MpcController:
             R,
             (p.u_min - self.u0) / self.u_scale,
             (p.u_max - self.u0) / self.u_scale,
-            soft_index=(I_U, I_PHI, I_THETA),
-            soft_scale=np.array([1.0, 0.05, 0.05]),
+            soft_index=SOFT_INDEX,
+            soft_scale=SLACK_UNIT,
+            slack_weight=SLACK_WEIGHT,
+            soft_rate=SOFT_RATE,
+            dt=self.dt,
             n_keepout=MAX_OBSTACLES,
             nominal=self.model.discretise(
                 np.tile(trim_x, (N, 1)),
@@ -213,29 +229,23 @@ class MpcController:
             keepout_slack_weight=(1.0, w.avoid_slack),
             settings={"max_iter": c.mpc.qp_max_iter},
         )
-        lim = c.limits
-        qp.set_soft_bounds(
-            np.array([lim.speed_min, -lim.bank_max, -lim.pitch_max]),
-            np.array([lim.speed_max, lim.bank_max, lim.pitch_max]),
-        )
+        qp.set_soft_bounds(*envelope_bounds(c.limits, N, None))
         return qp
 
     def _set_speed_bounds(self, wind_b: np.ndarray | None) -> None:
-        """Soft bounds of the QP: speed (airspeed with the wind's body-x component), bank, pitch.
+        """The envelope rows' bounds (:func:`fmu_src.mpc.protection.envelope_bounds`) for the body wind ``wind_b``.
 
-        ``wind_b`` (N, 3) is the wind in body axes at the reference attitudes, m/s; None is calm
-        air (the bounds set at construction, written again only when they changed).
+        ``wind_b`` (N, 3) is the wind in body axes at the nodes' attitudes, m/s (None: calm air);
+        its x component moves the speed bounds so that they bound the airspeed. :meth:`_solve`
+        calls this at every pass with the wind at the attitudes of the plan it linearises along
+        (:meth:`_set_envelope`), in both speed modes, after (and over) the references' call at
+        their own attitudes.
         """
-        if wind_b is None and self._wind_b is None:
-            return
-        self._wind_b = wind_b
-        lim = self.config.limits
-        lo = np.tile([lim.speed_min, -lim.bank_max, -lim.pitch_max], (self.N, 1))
-        hi = np.tile([lim.speed_max, lim.bank_max, lim.pitch_max], (self.N, 1))
-        if wind_b is not None:
-            lo[:, 0] += wind_b[:, 0]
-            hi[:, 0] += wind_b[:, 0]
-        self.qp.set_soft_bounds(lo, hi)
+        self.qp.set_soft_bounds(*envelope_bounds(self.config.limits, self.N, None if wind_b is None else wind_b[:, 0]))
+
+    def _set_envelope(self, plan: np.ndarray, wind_n: np.ndarray | None) -> None:
+        """The envelope rows along the linearisation plan ``plan`` (N + 1, 12), in the wind ``wind_n`` (3,) or None."""
+        self._set_speed_bounds(None if wind_n is None else body_wind(plan[1:, EUL], wind_n))
 
     # --- read-only views of the stages -----------------------------------------------------
     @property
@@ -377,10 +387,10 @@ class MpcController:
         )
         bad_plan = self._plan_problem(sol)
         if sol.qp.ok and bad_plan is None:
-            self._apply(out, sol, x, x0, enc)
+            self._apply(out, sol, x, x0, enc, wind)
         else:
-            fb = self._fallback_result(bad_input=False, x=x)
-            out.u, out.status = fb.u, fb.status
+            fb = self._fallback_result(bad_input=False, x=x, wind_n=wind)
+            out.u, out.status, out.protected = fb.u, fb.status, fb.protected
             why = bad_plan or f"QP {sol.qp.status} after {sol.qp.iterations} iterations"
             out.messages.append(f"t = {t:.3f} s: {why}: {Status(out.status).description}")
         out.step_time = time.perf_counter() - t_start
@@ -478,6 +488,7 @@ class MpcController:
             model_time += time.perf_counter() - t_m
             e = Bd @ d_hat_scaled + e_aff
             self.qp.set_keepout(*self.keepout.rows(enc, plan, J_plan))
+            self._set_envelope(plan, wind_n)
             qp_res = self.qp.solve(Ad, Bd, e, x0, ref, u_ref, warm_U, None if warm_X is None else warm_X[1:])
             update_time += qp_res.update_time
             if qp_res.ok:
@@ -493,14 +504,19 @@ class MpcController:
             self.qp.forget_duals()
         return bad_plan
 
-    def _apply(self, out: StepResult, sol: _Solution, x: np.ndarray, x0: np.ndarray, enc: Encounter) -> None:
-        """Use a solved plan: its first move, the kept plan, the one-step prediction and the outputs."""
+    def _apply(
+        self, out: StepResult, sol: _Solution, x: np.ndarray, x0: np.ndarray, enc: Encounter, wind_n: np.ndarray | None
+    ) -> None:
+        """Use a solved plan: its first move (protected), the kept plan, the one-step prediction and the outputs."""
         res = sol.qp
         out.status = Status.SOLVED if res.status_val == OsqpStatus.SOLVED else Status.INACCURATE
         self.plan.store(res.X, res.U, x[POS])
         du = res.U[0] * self.u_scale
-        out.u = np.clip(self.u0 + du, self._u_min, self._u_max)
-        x1 = sol.Ad[0] @ x0 + sol.Bd[0] @ (res.U[0] + self.estimator.d_hat / self.u_scale) + sol.e_aff[0]
+        prot = self.protection.command(x, self.u0 + du, wind_n, self.estimator.d_hat)
+        out.u, out.protected = prot.u, prot.active
+        # The one-step prediction of the command applied (the protected one, within the limits).
+        u_applied = (out.u - self.u0) / self.u_scale
+        x1 = sol.Ad[0] @ x0 + sol.Bd[0] @ (u_applied + self.estimator.d_hat / self.u_scale) + sol.e_aff[0]
         x1[POS] += x[POS]
         self.estimator.expect(x1)
         out.plan = self.plan.absolute()
@@ -516,18 +532,30 @@ class MpcController:
         self.estimator.forget_prediction()
         self.qp.forget_duals()
 
-    def _fallback_result(self, bad_input: bool, x: np.ndarray | None = None) -> StepResult:
-        """The fallback policy's command for this sample, with the guidance outputs."""
+    def _fallback_result(
+        self, bad_input: bool, x: np.ndarray | None = None, wind_n: np.ndarray | None = None
+    ) -> StepResult:
+        """The fallback policy's command for this sample, with the guidance outputs.
+
+        With a usable measurement ``x`` the command (the previous plan flown open loop, or the
+        wings-level recovery) is protected (:mod:`.protection`); ``wind_n`` (3,) is the wind the
+        controller is given this sample (None: calm air).
+        """
         if not bad_input:
             self.plan.linearisable = False
         self.estimator.forget_prediction()
-        u, status, used_up = self.fallback.command(bad_input, x)
+        u, status, used_up = self.fallback.command(bad_input, x, wind_n)
+        protected: tuple[str, ...] = ()
+        if x is not None:
+            prot = self.protection.command(x, u, wind_n, self.estimator.d_hat)
+            u, protected = prot.u, prot.active
         if used_up:
             self._cold_start()
         g = self.guidance
         return StepResult(
             u=u,
             status=status,
+            protected=protected,
             wp_index=0 if g is None else g.index,
             mission_complete=False if g is None else g.complete,
         )
