@@ -2,8 +2,9 @@
 
 Prints a markdown table, one row per scenario, wind speed and direction: the minimum
 separation of every pair (m), the airspeed band of the first aircraft after the first 5 s
-(m/s) and its largest deviation from the command (percent). The controller is told the
-plant's wind (the master's default feed).
+(m/s) and its largest deviation from the command (percent), and its samples beyond the
+protections (``limit_exceedances_total`` of the metrics: bank, pitch, airspeed band, stall,
+climb and descent rate). The controller is told the plant's wind (the master's default feed).
 
 Usage::
 
@@ -35,8 +36,11 @@ def main() -> None:
     ap.add_argument("--dist", type=Path, default=Path(tempfile.gettempdir()) / "uavmpc-bench-dist")
     args = ap.parse_args()
     fmus = ensure_fmus(args.dist, quiet=True)
-    print("| scenario | wind [m/s] | from [deg] | min separation [m] | airspeed [m/s] | max deviation [%] |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| scenario | wind [m/s] | from [deg] | min separation [m] | airspeed [m/s] | max deviation [%] "
+        "| limit exceedances |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for name in args.scenarios:
         for speed in args.speeds:
             for frm in QUARTERS:
@@ -46,14 +50,16 @@ def main() -> None:
                 for ac in scn.aircraft:
                     ac.plant.update(wind_n_x=speed * math.cos(to), wind_n_y=speed * math.sin(to), wind_n_z=0.0)
                 res = run(scn, fmus["controller"], None, progress=False)
-                pairs = run_metrics(res)["pairs"]
+                m = run_metrics(res)
+                pairs = m["pairs"]
                 sep = min(p["min_separation"] for p in pairs) if pairs else float("nan")
                 ac = res.aircraft[0]
                 air = ac.signal("airspeed")[int(round(5.0 / scn.simulation.step)) :]
                 cmd = float(ac.controller_parameters.get("speed_cmd", 75.0))
                 dev = 100.0 * float(np.max(np.abs(air / cmd - 1.0)))
                 band = f"{air.min():.1f}-{air.max():.1f}"
-                print(f"| {name} | {speed:g} | {frm} | {sep:.1f} | {band} | {dev:.1f} |", flush=True)
+                beyond = m["aircraft"][ac.name]["limit_exceedances_total"]
+                print(f"| {name} | {speed:g} | {frm} | {sep:.1f} | {band} | {dev:.1f} | {beyond} |", flush=True)
 
 
 if __name__ == "__main__":
