@@ -315,7 +315,8 @@ def _run(name: str, fmus: dict, controller: dict, wind_from_deg: float | None, s
             100.0,
             {"airspeed_max": 1.5, "climb": 1.0},
         ),
-        # Head-on in a 20 m/s crosswind from the east (the largest airspeed deviation of the wind encounters).
+        # Head-on in a 20 m/s crosswind from the east (the largest airspeed deviation of the wind encounters:
+        # 5.3 % with the references' wind at their own attitudes; controller._air_references).
         ("head_on", {}, 90.0, 85.0, {}),
     ],
     ids=["crossing, 1219.2 m", "crossing, 1219.2 m, tight limits", "head-on, 20 m/s easterly"],
@@ -336,6 +337,9 @@ def test_recorded_states_stay_within_every_protection(
     assert a["solver_failures"] <= 2, a["status_counts"]  # a plan the command layer cut back may fail a check
     for limit, within in binding.items():
         assert beyond[limit] > -within, (limit, beyond)
+    if wind_from_deg is not None:  # the issue's airspeed band of encounters in wind: within 5 % of the command
+        air = ac.signal("airspeed")[res.time >= 5.0]
+        assert np.max(np.abs(air / 75.0 - 1.0)) <= 0.05, (air.min(), air.max())
 
 
 def test_the_vertical_speed_limits_bind_in_the_default_missions_climb() -> None:

@@ -243,9 +243,33 @@ class MpcController:
         """
         self.qp.set_soft_bounds(*envelope_bounds(self.config.limits, self.N, None if wind_b is None else wind_b[:, 0]))
 
-    def _set_envelope(self, plan: np.ndarray, wind_n: np.ndarray | None) -> None:
-        """The envelope rows along the linearisation plan ``plan`` (N + 1, 12), in the wind ``wind_n`` (3,) or None."""
-        self._set_speed_bounds(None if wind_n is None else body_wind(plan[1:, EUL], wind_n))
+    def _set_envelope(self, plan: np.ndarray, wind_n: np.ndarray | None) -> np.ndarray | None:
+        """The envelope rows along the linearisation plan ``plan`` (N + 1, 12), in the wind ``wind_n`` (3,) or None.
+
+        Returns the wind in body axes at the plan's nodes 1..N, shape (N, 3), m/s (None in calm air).
+        """
+        wind_b = None if wind_n is None else body_wind(plan[1:, EUL], wind_n)
+        self._set_speed_bounds(wind_b)
+        return wind_b
+
+    def _air_references(self, ref: np.ndarray, wind_n: np.ndarray | None, wind_b_plan: np.ndarray | None) -> np.ndarray:
+        """The references with the air velocity held at the plan's attitudes (airspeed mode), shape (N, 12).
+
+        In airspeed mode the body-frame ground-velocity references are the commanded air velocity
+        plus the wind in body axes at the references' own attitudes (:meth:`_references`). Where
+        the plan's attitude departs from the references' (the heading of an avoidance turn), that
+        wind is not the one the aircraft will meet, and holding the references' ground velocity
+        there misses the airspeed by up to the change of the wind's body-x component (measured:
+        79.0 m/s, 5.3 % over the command, head-on in a 20 m/s crosswind). So the wind at the
+        references' attitudes is replaced by the wind at the plan's (``wind_b_plan``, (N, 3), the
+        attitudes the model and the keep-out rows are linearised at): the air velocity the
+        references ask for is kept, over the ground the plan will fly.
+        """
+        if self.speed_mode != SPEED_AIR or wind_n is None or wind_b_plan is None:
+            return ref
+        out = ref.copy()
+        out[:, VEL] += wind_b_plan - body_wind(ref[:, EUL], wind_n)
+        return out
 
     # --- read-only views of the stages -----------------------------------------------------
     @property
@@ -488,8 +512,8 @@ class MpcController:
             model_time += time.perf_counter() - t_m
             e = Bd @ d_hat_scaled + e_aff
             self.qp.set_keepout(*self.keepout.rows(enc, plan, J_plan))
-            self._set_envelope(plan, wind_n)
-            qp_res = self.qp.solve(Ad, Bd, e, x0, ref, u_ref, warm_U, None if warm_X is None else warm_X[1:])
+            ref_pass = self._air_references(ref, wind_n, self._set_envelope(plan, wind_n))
+            qp_res = self.qp.solve(Ad, Bd, e, x0, ref_pass, u_ref, warm_U, None if warm_X is None else warm_X[1:])
             update_time += qp_res.update_time
             if qp_res.ok:
                 warm_X, warm_U = qp_res.X, qp_res.U
