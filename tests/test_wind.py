@@ -136,8 +136,9 @@ def test_the_master_feeds_the_plants_wind_and_the_estimate_error(fmus: dict) -> 
 
 @pytest.mark.parametrize("wind_from_deg", [0.0, 90.0])
 def test_head_on_in_a_20_m_s_wind_keeps_the_safety_distance(fmus: dict, wind_from_deg: float) -> None:
-    """The shipped head-on encounter in a 20 m/s head wind and crosswind (measured: 164.5 and
-    164.4 m, airspeed within 0.5 and 5.2 % of the command, the latter in the avoidance turn)."""
+    """The shipped head-on encounter in a 20 m/s head wind and crosswind (measured: 164.8 and
+    164.5 m, airspeed within 1.2 and 0.3 % of the command; 5.2 % in the crosswind's avoidance turn
+    before the references took the wind at the plan's attitudes)."""
     from orchestrator.metrics import run_metrics
     from orchestrator.scenario import load_scenario, shipped_scenarios
 
