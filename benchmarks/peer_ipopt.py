@@ -258,12 +258,16 @@ class IpoptPeer:
         q_diag[8] = w.heading
         q_diag[9:12] = w.rate
         self.q_diag, self.w_input = q_diag, w.input
-        # Slack penalties as in the QP: state-bound slacks take LtvMpcQp's default (the
-        # controller passes none), keep-out slacks the controller's (1, w_avoid_slack).
+        # Slack penalties as in the QP: state-bound slacks the controller's envelope weights
+        # (protection.SLACK_WEIGHT, equal to LtvMpcQp's default), keep-out slacks the
+        # controller's (1, w_avoid_slack). The peer keeps the speed, bank and pitch bounds at the
+        # limits with one slack per stage, as the QP had them before the protections; it does not
+        # mirror the QP's vertical-speed rows, per-component slacks and plan margins, nor the
+        # command layer (fmu_src/mpc/protection.py) of the controller it is compared with.
         self.slack_w = tuple(signature(LtvMpcQp.__init__).parameters["slack_weight"].default)
         self.ko_w = (1.0, w.avoid_slack)
-        self.soft_index = np.asarray(ref.qp.soft_index, int)
-        self.soft_scale = np.asarray(ref.qp.soft_scale, float)
+        self.soft_index = np.asarray(ref.qp.soft_index, int)[:3]
+        self.soft_scale = np.asarray(ref.qp.soft_scale, float)[:3]
         self.soft_lo = np.array([lim.speed_min, -lim.bank_max, -lim.pitch_max])
         self.soft_hi = np.array([lim.speed_max, lim.bank_max, lim.pitch_max])
         assert list(self.soft_index) == [3, I_PHI, I_THETA]
