@@ -20,8 +20,11 @@ they come first, the keep-out constraints second and the mission third. They hol
    the roll moment for the bank and the pitching moment for the pitch (second order: the
    attitude must be able to stop before the limit with a fraction :data:`BRAKING_FRACTION` of
    the moment authority), the normal force for the vertical speed and the thrust for the
-   airspeed (first order: the distance to the limit may shrink by at most a fraction
-   ``Ts / TIME_CONSTANT`` per sample). Away from the limits nothing is changed. This layer is
+   airspeed (first order: the quantity must be within its limit at the end of the sample,
+   which is what the plan's own rows ask of every node; a slower approach than the plan's, a
+   0.5 s time constant, was tried and cut avoidance manoeuvres the plan had sized: in the glitch
+   fuzz a vertical avoidance lost 41 m of separation, 123 m against 164 m). Away from the
+   limits nothing is changed. This layer is
    what gives the envelope priority over the keep-out: a command that avoids by leaving the
    envelope is cut back to the envelope.
 
@@ -62,8 +65,6 @@ PLAN_MARGIN = np.array([1.0, math.radians(1.0), math.radians(1.0), 0.5])
 #: Fraction of the roll and pitch moment authority the attitude protection counts on to stop
 #: the attitude before its limit.
 BRAKING_FRACTION = 0.5
-#: Time constant of the first-order protections (vertical speed and airspeed), s.
-TIME_CONSTANT = 0.5
 #: Margins of the command layer inside the limits (bank and pitch rad, vertical speed and
 #: airspeed m/s), for what the one-sample forecast does not see (the plant's sub-steps).
 COMMAND_MARGIN = {"bank": math.radians(0.1), "pitch": math.radians(0.1), "vs": 0.05, "airspeed": 0.1}
@@ -148,14 +149,14 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
 
 
-def _first_order_bound(y: float, limit: float, kappa: float, Ts: float, hold_limit: float) -> float:
-    """Largest rate of ``y`` over the next ``Ts`` such that ``limit - y`` shrinks by at most the fraction ``kappa``.
+def _first_order_bound(y: float, limit: float, Ts: float, hold_limit: float) -> float:
+    """Largest rate of ``y`` over the next ``Ts`` after which ``y`` is at most ``limit``.
 
     ``inf`` (no bound) when ``y`` is beyond ``hold_limit`` already: see :meth:`EnvelopeProtection.command`.
     """
     if y > hold_limit:
         return math.inf
-    return kappa * (limit - y) / Ts
+    return (limit - y) / Ts
 
 
 def _stoppable(y: float, y_dot: float, limit: float, full_braking: float) -> bool:
@@ -197,7 +198,6 @@ class EnvelopeProtection:
         self._J = np.array([p.J_xx, p.J_yy, p.J_zz])
         self._full_brake = np.array([p.M_x_max / p.J_xx, p.M_y_max / p.J_yy])
         self._brake = BRAKING_FRACTION * self._full_brake
-        self._kappa = min(1.0, Ts / TIME_CONSTANT)
         self._u_min, self._u_max = p.u_min, p.u_max  # (6,): the airframe makes them anew per call
 
     def command(self, x: np.ndarray, u: np.ndarray, wind_n: np.ndarray | None, d_hat: np.ndarray) -> ProtectionResult:
@@ -303,7 +303,7 @@ class EnvelopeProtection:
         pass's forces give (the drag follows the velocity the command changes; measured: without
         it, a roll held at the bank limit descends 0.03 m/s faster than the forecast).
         """
-        p, lim, Ts, kappa = self.airframe, self.limits, self.Ts, self._kappa
+        p, lim, Ts = self.airframe, self.limits, self.Ts
         v_b = np.asarray(x[VEL], float)
         R = rotation_nb(*(float(a) for a in euler))
         R_now = rotation_nb(*(float(a) for a in x[EUL]))
@@ -315,10 +315,10 @@ class EnvelopeProtection:
         guard_v = V > 1.0 and v_a[0] > 0.0
         guard_z = R[2, 2] > 1e-3
         m_v, m_z = COMMAND_MARGIN["airspeed"], COMMAND_MARGIN["vs"]
-        hi_v = _first_order_bound(V, lim.speed_max - m_v, kappa, Ts, lim.speed_max + RECOVER_BAND["airspeed"])
-        lo_v = -_first_order_bound(-V, -(lim.speed_min + m_v), kappa, Ts, -lim.speed_min + RECOVER_BAND["airspeed"])
-        hi_z = _first_order_bound(vz, lim.vs_descent_max - m_z, kappa, Ts, lim.vs_descent_max + RECOVER_BAND["vs"])
-        lo_z = -_first_order_bound(-vz, lim.vs_climb_max - m_z, kappa, Ts, lim.vs_climb_max + RECOVER_BAND["vs"])
+        hi_v = _first_order_bound(V, lim.speed_max - m_v, Ts, lim.speed_max + RECOVER_BAND["airspeed"])
+        lo_v = -_first_order_bound(-V, -(lim.speed_min + m_v), Ts, -lim.speed_min + RECOVER_BAND["airspeed"])
+        hi_z = _first_order_bound(vz, lim.vs_descent_max - m_z, Ts, lim.vs_descent_max + RECOVER_BAND["vs"])
+        lo_z = -_first_order_bound(-vz, lim.vs_climb_max - m_z, Ts, lim.vs_climb_max + RECOVER_BAND["vs"])
         cross_wv = _cross(np.asarray(x[RATE], float), v_b)
         v_mid = v_b
         for _ in range(2):
