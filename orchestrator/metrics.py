@@ -16,6 +16,7 @@ import numpy as np
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES
 from fmu_src.mpc import encounter as enc
 from fmu_src.mpc import well_clear as wc
+from fmu_src.mpc.avoidance import keepout_excess
 from fmu_src.mpc.guidance import TURN_BANK_FRACTION, mission_turns, turn_radius
 from fmu_src.mpc.status import NO_PLAN_STATUSES, SOLVED_STATUSES, Status, status_label
 from fmu_src.mpc.wind import SPEED_AIR, body_wind
@@ -65,8 +66,9 @@ def waypoint_allowances(
       sized as the guidance sizes it, for the aircraft's ``speed_cmd``, bank limit and gravity and
       the horizontal steady wind ``wind_n``; a fly-over waypoint and the last one: 0.
     * A waypoint inside a static obstacle's keep-out (its radius plus the aircraft's
-      ``safety_distance`` and ``safety_margin``; horizontal for a cylinder, 3-D for a sphere) is
-      reached at the keep-out boundary: at least the depth of the waypoint inside it.
+      ``safety_distance``, ``safety_height`` and ``safety_margin``: a finite cylinder for a sphere,
+      an infinite one for a cylinder; :func:`fmu_src.mpc.avoidance.keepout_excess`) is reached at the
+      keep-out boundary: at least the depth of the waypoint inside it (towards its nearest face).
 
     Parameters
     ----------
@@ -86,11 +88,13 @@ def waypoint_allowances(
     fly_over = [bool(int(v[f"wp{i:02d}_fly_over"])) for i in range(len(wps))]
     allow = [t.passing_distance for t in mission_turns(start, wps, fly_over, radius)] + [0.0]
     if ac.avoid and int(v["avoidance_enabled"]):
-        clearance = v["safety_distance"] + v["safety_margin"]
+        clear_h = v["safety_distance"] + v["safety_margin"]
+        clear_v = v["safety_height"] + v["safety_margin"]
         for kind, pos, r in keepouts:
             d = wps - np.asarray(pos, float)
-            dist = np.hypot(d[:, 0], d[:, 1]) if kind == "cylinder" else np.linalg.norm(d, axis=1)
-            allow = [max(a, r + clearance - float(x)) for a, x in zip(allow, dist)]
+            cyl = np.array([kind == "cylinder"])
+            depth = -keepout_excess(d[:, None, :], np.array([r]), cyl, clear_h, clear_v)[:, 0]
+            allow = [max(a, float(x)) for a, x in zip(allow, depth)]
     return allow
 
 
@@ -274,19 +278,22 @@ def aircraft_metrics(
     }
 
 
-def _pair(t: np.ndarray, h: np.ndarray, v: np.ndarray, d3: np.ndarray, safety: float) -> dict:
+def _pair(t: np.ndarray, h: np.ndarray, v: np.ndarray, d3: np.ndarray, safety: tuple[float, float]) -> dict:
     """Separation statistics of one pair from horizontal, vertical and 3-D distance series (m).
 
     The closest approach is the row of the smallest 3-D distance; the horizontal and vertical
-    distances are given there too.
+    distances are given there too. ``safety`` is the keep-out cylinder ``(safety_distance,
+    safety_height)``, m: separation is lost on a row inside both at once.
     """
     k = int(np.argmin(d3))
+    excess = np.maximum(h - safety[0], v - safety[1])
     return {
         "min_separation": float(d3[k]),
         "time_of_closest_approach": float(t[k]),
         "horizontal_separation_at_cpa": float(h[k]),
         "vertical_separation_at_cpa": float(v[k]),
-        "loss_of_separation": bool(d3[k] < safety),
+        "min_keepout_excess": float(excess.min()),
+        "loss_of_separation": bool(excess.min() < 0.0),
         "nmac": bool(np.any((h < NMAC_HORIZONTAL) & (v < NMAC_VERTICAL))),
     }
 
@@ -346,7 +353,7 @@ def _passed(seen: enc.EncounterClass, x: _Track, y: _Track, k: int) -> str:
     return "right" if right > 0.0 else "left"
 
 
-def _moving_pair(t: np.ndarray, a: _Track, b: _Track, safety: float) -> dict:
+def _moving_pair(t: np.ndarray, a: _Track, b: _Track, safety: tuple[float, float]) -> dict:
     """Separation, DO-365 well clear, encounter class and who gave way, for two moving participants.
 
     ``a`` is the ownship (an aircraft), ``b`` an aircraft or an intruder. See
@@ -405,7 +412,9 @@ def encounter_metrics(result: RunResult) -> list[dict]:
 
     * ``min_separation`` (3-D), ``time_of_closest_approach`` (the CPA: its row),
       ``horizontal_separation_at_cpa``, ``vertical_separation_at_cpa``, m and s;
-      ``loss_of_separation`` (below the safety distance); ``nmac``: closer than 500 ft
+      ``min_keepout_excess``: the least distance outside the keep-out cylinder
+      (``max(h - safety_distance, v - safety_height)``, m, negative inside) and
+      ``loss_of_separation``: inside it on some row; ``nmac``: closer than 500 ft
       (152.4 m) horizontally and 100 ft (30.48 m) vertically at once (:data:`NMAC_HORIZONTAL`,
       :data:`NMAC_VERTICAL`; the standard numbers, before 152 m and 30 m). For an object the
       distances are to its surface (horizontal for a cylinder, whose vertical clearance is 0).
@@ -436,7 +445,8 @@ def encounter_metrics(result: RunResult) -> list[dict]:
       horizontal CPA, in the other's track frame: ``"behind"``/``"ahead"`` for the converging
       class it saw, ``"right"``/``"left"`` (of the other) otherwise.
     """
-    safety = result.scenario.simulation.safety_distance
+    sim = result.scenario.simulation
+    safety = (sim.safety_distance, sim.safety_height)
     t = result.time
     tracks = {ac.name: _aircraft_track(ac) for ac in result.aircraft}
     out = []
@@ -460,7 +470,7 @@ def encounter_metrics(result: RunResult) -> list[dict]:
             d = p_a - o.position
             h = np.maximum(np.linalg.norm(d[:, :2], axis=1) - o.radius, 0.0)
             if o.kind == "cylinder":
-                v = np.zeros(len(t))
+                v = np.zeros(len(t))  # no top: inside the safety distance at any altitude
                 d3 = np.linalg.norm(d[:, :2], axis=1) - o.radius
             else:
                 v = np.maximum(np.abs(d[:, 2]) - o.radius, 0.0)
@@ -480,6 +490,7 @@ def run_metrics(result: RunResult) -> dict:
     ]
     return {
         "safety_distance": result.scenario.simulation.safety_distance,
+        "safety_height": result.scenario.simulation.safety_height,
         "pairs": encounter_metrics(result),
         "scenario": result.scenario.name,
         "stop_time": float(result.time[-1]),
@@ -584,7 +595,10 @@ def format_summary(m: dict) -> str:
                 f"    speed during avoidance  mean {sm['mean']:.2f}  min {sm['min']:.2f}  max {sm['max']:.2f} m/s"
             )
     if m.get("pairs"):
-        lines.append(f"  separation (safety distance {m['safety_distance']:.0f} m):")
+        lines.append(
+            f"  separation (keep-out: safety distance {m['safety_distance']:.1f} m, "
+            f"safety height {m.get('safety_height', m['safety_distance']):.1f} m):"
+        )
         for pr in m["pairs"]:
             flags = ("LOSS OF SEPARATION " if pr["loss_of_separation"] else "") + ("NMAC" if pr["nmac"] else "")
             lines.append(
@@ -648,8 +662,9 @@ SPEED_BAND = 0.05
 def suite_row(m: dict, avoid: bool) -> dict:
     """One row of the suite table from :func:`run_metrics`, with its pass/fail verdict.
 
-    With avoidance on, a scenario passes when every pair with an avoiding aircraft keeps
-    the safety distance, every aircraft reaches all its waypoints, its mean speed over
+    With avoidance on, a scenario passes when no pair with an avoiding aircraft loses
+    separation (enters the keep-out cylinder: inside the safety distance horizontally and the
+    safety height vertically at once), every aircraft reaches all its waypoints, its mean speed over
     the manoeuvre is within 5 % of the command and no solver failure went unrecovered
     (the trim fallback was never needed). With avoidance off it passes when at least
     one such pair loses separation: the scenario is a real conflict.
@@ -661,7 +676,6 @@ def suite_row(m: dict, avoid: bool) -> dict:
     horizontal miss distance, and per pair its class as ``a`` saw it at detection, who gave
     way and where (``encounters``). None where there is no such pair.
     """
-    safety = m["safety_distance"]
     pairs = [p for p in m["pairs"] if p["avoiding"]]
     moving = [p for p in pairs if "class_a" in p]
     worst = min(pairs, key=lambda p: p["min_separation"], default=None)
@@ -679,7 +693,7 @@ def suite_row(m: dict, avoid: bool) -> dict:
     failures = sum(a["solver_failures"] for a in m["aircraft"].values())
     extra = [a["extra_path_percent"] for a in m["aircraft"].values() if a.get("extra_path_percent") is not None]
     if avoid:
-        ok = min_sep >= safety and reached == total and speed_dev <= SPEED_BAND and unrecovered == 0
+        ok = los == 0 and reached == total and speed_dev <= SPEED_BAND and unrecovered == 0
     else:
         ok = los > 0
     return {

@@ -16,7 +16,8 @@ Example::
     ordering = "gauss-seidel"  # or "jacobi"
     plant = "fmu"              # or "python"
 
-    safety_distance = 150.0    # m, for every controller and for the metrics
+    safety_distance = 152.4    # m, the keep-out cylinder's radius, for every controller and the metrics
+    safety_height = 152.4      # m, its half-height around an aircraft, intruder or sphere obstacle
 
     [[aircraft]]
     name = "uav1"
@@ -47,7 +48,8 @@ Example::
     velocity_ned = [0.0, 0.0, 0.0]        # optional
 
 An intruder that flies waypoints is an ``[[aircraft]]`` with ``avoid = false``. An
-obstacle or intruder that starts inside an aircraft's safety distance is an error.
+obstacle or intruder that starts inside an aircraft's keep-out cylinder (``safety_distance``
+horizontally and, but for a cylinder obstacle, ``safety_height`` vertically) is an error.
 
 Bounds (module constants, checked at load time, before any FMU is built): the file is
 UTF-8 TOML of at most :data:`MAX_FILE_BYTES`, nested at most :data:`MAX_NESTING` levels;
@@ -74,7 +76,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES, MAX_WAYPOINTS, PLANT_VARIABLES, value_problem
+from fmu_src.mpc.avoidance import keepout_excess
 from fmu_src.mpc.settings import WIND_MAX, min_airspeed_floor
 
 ORDERINGS = ("gauss-seidel", "jacobi")
@@ -118,13 +123,19 @@ class ScenarioError(ValueError):
 
 @dataclass
 class Simulation:
-    """Simulation settings: stop time and step (s), ordering, plant kind, safety distance (m)."""
+    """Simulation settings: stop time and step (s), ordering, plant kind, the keep-out cylinder (m).
+
+    ``safety_distance`` and ``safety_height`` are the horizontal radius and the vertical
+    half-height of the keep-out (:mod:`fmu_src.mpc.avoidance`), beyond an object's radius: every
+    controller's parameters of the same names, and the metrics' loss of separation.
+    """
 
     stop_time: float = 260.0
     step: float = 0.1
     ordering: str = "gauss-seidel"
     plant: str = "fmu"
-    safety_distance: float = 150.0
+    safety_distance: float = 152.4
+    safety_height: float = 152.4
 
 
 @dataclass
@@ -170,7 +181,8 @@ class Aircraft:
     plant: dict[str, float] = field(default_factory=dict)
     avoid: bool = True
     sees: list[str] | None = None
-    safety_distance: float = 150.0
+    safety_distance: float = 152.4
+    safety_height: float = 152.4
     avoidance_on: bool = True  # run-time switch (the suite's "avoidance off"); ``avoid`` is the declaration
     wind_estimate_error_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, added to the plant's wind
 
@@ -184,7 +196,7 @@ class Aircraft:
 
     def controller_parameters(self) -> dict[str, float]:
         """Controller FMU parameter values: overrides plus the mission table and avoidance switch."""
-        values: dict[str, float] = {"safety_distance": self.safety_distance}
+        values: dict[str, float] = {"safety_distance": self.safety_distance, "safety_height": self.safety_height}
         values.update(self.controller)
         values["avoidance_enabled"] = int(self.avoid and self.avoidance_on)
         values["wp_count"] = len(self.waypoints_ned)
@@ -489,7 +501,8 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
     description = data.get("description", "")
     if not isinstance(description, str) or len(description) > MAX_DESCRIPTION_LENGTH:
         c.fail("description", description, f"must be a string of at most {MAX_DESCRIPTION_LENGTH} characters")
-    s = c.table(data.get("simulation", {}), "simulation", {"stop_time", "step", "ordering", "plant", "safety_distance"})
+    sim_keys = {"stop_time", "step", "ordering", "plant", "safety_distance", "safety_height"}
+    s = c.table(data.get("simulation", {}), "simulation", sim_keys)
     sim = Simulation()
     if "stop_time" in s:
         sim.stop_time = c.number(s["stop_time"], "simulation.stop_time", 0.0, lo_open=True)
@@ -501,6 +514,8 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
         sim.plant = c.choice(s["plant"], "simulation.plant", PLANT_KINDS)
     if "safety_distance" in s:
         sim.safety_distance = c.number(s["safety_distance"], "simulation.safety_distance", 0.0, 1e4)
+    if "safety_height" in s:
+        sim.safety_height = c.number(s["safety_height"], "simulation.safety_height", 0.0, 1e4)
     check_time_grid(sim.stop_time, sim.step, f"{source}: field 'simulation.stop_time'")
 
     ac_list = data["aircraft"]
@@ -583,6 +598,7 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
                 avoid=c.boolean(a.get("avoid", True), f"{p}.avoid"),
                 sees=c.names(a["sees"], f"{p}.sees") if "sees" in a else None,
                 safety_distance=sim.safety_distance,
+                safety_height=sim.safety_height,
                 wind_estimate_error_ned=c.vector3(
                     a.get("wind_estimate_error_ned", [0.0, 0.0, 0.0]), f"{p}.wind_estimate_error_ned", WIND_MAX, "m/s"
                 ),
@@ -636,7 +652,7 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
                     nm,
                     f"names no other aircraft, intruder or obstacle; known: {sorted(names - {ac.name})}",
                 )
-    _check_initial_separation(c, aircraft, objects, sim.safety_distance)
+    _check_initial_separation(c, aircraft, objects, sim)
     return Scenario(
         name=name, description=description, simulation=sim, aircraft=aircraft, objects=objects, source=source
     )
@@ -649,24 +665,34 @@ def surface_distance(p: tuple, o: MovingObject, t: float = 0.0) -> float:
     return math.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + dz * dz) - o.radius
 
 
-def _check_initial_separation(c: _Checker, aircraft: list[Aircraft], objects: list[MovingObject], d: float) -> None:
-    """Nothing may start inside the safety distance of an aircraft (the conflict would be unavoidable)."""
+def _check_initial_separation(
+    c: _Checker, aircraft: list[Aircraft], objects: list[MovingObject], sim: Simulation
+) -> None:
+    """Nothing may start inside an aircraft's keep-out cylinder (the conflict would be unavoidable)."""
+    keep = f"inside the safety distance (its keep-out cylinder: {sim.safety_distance} m horizontally, "
+
+    def excess(p: tuple, q: tuple, radius: float, cylinder: bool) -> float:
+        d, r, cyl = np.subtract(p, q)[None, :], np.array([radius]), np.array([cylinder])
+        return float(keepout_excess(d, r, cyl, sim.safety_distance, sim.safety_height)[0])
+
     for i, a in enumerate(aircraft):
         for o in objects:
-            sep = surface_distance(a.position_ned, o)
-            if sep < d:
+            if excess(a.position_ned, o.position(0.0), o.radius, o.kind == "cylinder") < 0.0:
                 c.fail(
                     f"{o.role}[{[x for x in objects if x.role == o.role].index(o)}].position_ned",
                     list(o.position_ned),
-                    f"starts {sep:.1f} m from aircraft '{a.name}', inside the safety distance {d} m",
+                    f"starts {surface_distance(a.position_ned, o):.1f} m from aircraft '{a.name}', "
+                    + keep
+                    + ("no top)" if o.kind == "cylinder" else f"{sim.safety_height} m vertically)"),
                 )
         for b in aircraft[i + 1 :]:
-            sep = math.dist(a.position_ned, b.position_ned)
-            if sep < d:
+            if excess(a.position_ned, b.position_ned, 0.0, False) < 0.0:
                 c.fail(
                     f"aircraft[{aircraft.index(b)}].position_ned",
                     list(b.position_ned),
-                    f"starts {sep:.1f} m from aircraft '{a.name}', inside the safety distance {d} m",
+                    f"starts {math.dist(a.position_ned, b.position_ned):.1f} m from aircraft '{a.name}', "
+                    + keep
+                    + f"{sim.safety_height} m vertically)",
                 )
 
 

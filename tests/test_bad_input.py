@@ -181,6 +181,7 @@ NUMBER_FIELDS: list[tuple[tuple, list[float]]] = [
     (("simulation", "stop_time"), [-5.0, 0.0, 1e9]),
     (("simulation", "step"), [-0.1, 0.0, 1e-300, 1e-4, 11.0]),
     (("simulation", "safety_distance"), [-1.0, 1e5]),
+    (("simulation", "safety_height"), [-1.0, 1e5]),
     (("aircraft", 0, "speed"), [0.0, -75.0, 49.0, 101.0, 400.0]),
     (("aircraft", 0, "heading_deg"), [-361.0, 720.0]),
     (("aircraft", 0, "position_ned", 0), [2e6, -2e6]),

@@ -154,8 +154,9 @@ def test_keepout_rows_match_numpy(kern: kernels.Kernels) -> None:
     tau = np.cumsum(time_grid(0.1, N, 24.0))
     o_pred = obs.predict(tau)
     track = np.tile([1.0, 0.02], (N, 1)) * rng.uniform(0.5, 80.0, (N, 1))
-    n_np, lo_np = keepout_rows(p_lin, track, obs, o_pred, 160.0, 0.3)
-    n_c, lo_c = keepout_rows(p_lin, track, obs, o_pred, 160.0, 0.3, kern)
+    n_np, lo_np = keepout_rows(p_lin, track, obs, o_pred, 160.0, 45.0, 0.3)
+    n_c, lo_c = keepout_rows(p_lin, track, obs, o_pred, 160.0, 45.0, 0.3, kern)
+    assert (np.abs(n_np[..., 2]) == 1.0).any() and (n_np[..., 2] == 0.0).any()  # both faces
     np.testing.assert_allclose(n_c, n_np, atol=1e-12)
     np.testing.assert_allclose(lo_c, lo_np, rtol=1e-12, atol=1e-9)
     assert n_np[4, 1, 2] == 0.0 and np.allclose(n_np[4, 1, :2], [-0.02, 1.0] / np.hypot(1.0, 0.02))

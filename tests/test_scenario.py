@@ -96,6 +96,20 @@ def test_obstacle_inside_the_safety_distance_is_an_error():
     assert "obstacle[0].position_ned" in msg and "inside the safety distance" in msg and "uav1" in msg
 
 
+def test_the_start_check_is_the_keep_out_cylinder():
+    """An intruder 100 m straight above: inside the default 152.4 m half-height, outside a 50 m one;
+    one 160 m to the side at the same height is outside either way."""
+    above = {"name": "i1", "position_ned": [0.0, 0.0, -1100.0], "velocity_ned": [0.0, 0.0, 0.0]}
+    d = _base(intruder=[above])
+    assert "intruder[0].position_ned" in _error(d) and "152.4 m vertically" in _error(d)
+    d["simulation"] = {"safety_height": 50.0}
+    scn = parse_scenario(d)
+    assert scn.simulation.safety_height == 50.0
+    assert scn.aircraft[0].controller_parameters()["safety_height"] == 50.0
+    side = {"name": "i1", "position_ned": [0.0, 160.0, -1000.0], "velocity_ned": [0.0, 0.0, 0.0]}
+    assert parse_scenario(_base(intruder=[side])).simulation.safety_height == 152.4
+
+
 def test_aircraft_too_close_at_start():
     d = _base()
     d["aircraft"].append({"name": "uav2", "position_ned": [50.0, 0.0, -1000.0], "waypoints_ned": []})

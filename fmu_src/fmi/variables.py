@@ -404,8 +404,21 @@ CONTROLLER_TUNING: list[FmuVar] = [
         "parameter",
         "fixed",
         "m",
-        "separation to keep from every obstacle surface / aircraft",
-        150.0,
+        "horizontal separation to keep from every obstacle surface / aircraft: the keep-out "
+        "cylinder's radius beyond the object's (default: DO-365's NMAC radius, 500 ft)",
+        152.4,
+        min=0.0,
+        max=1e4,
+    ),
+    FmuVar(
+        "safety_height",
+        "parameter",
+        "fixed",
+        "m",
+        "vertical separation to keep from an aircraft, intruder or sphere obstacle: the keep-out "
+        "cylinder's half-height beyond the object's radius (at least 30.48 m, DO-365's NMAC; "
+        "default: the horizontal default)",
+        152.4,
         min=0.0,
         max=1e4,
     ),

@@ -1,15 +1,25 @@
 """Keep-out constraints for obstacles, intruders and other aircraft.
 
-Each active slot is a sphere (a moving intruder is a sphere with a velocity) or a
-vertical cylinder of infinite height. Its centre is predicted along the horizon at
-constant velocity. At every node ``j`` the keep-out region is linearised about the
-previous plan's position ``pbar_j``::
+Every active slot is kept out of by a vertical cylinder. A sphere slot (a moving intruder
+or another aircraft, radius 0, or a round obstacle) of radius ``r`` has the keep-out
+``|d_h| < r + c_h and |d_z| < r + c_v``, a finite cylinder with the horizontal clearance
+``c_h`` (the safety distance plus the margin) and the vertical clearance ``c_v`` (the safety
+height plus the margin), where ``d`` is the aircraft's position relative to the centre. A
+cylinder slot (a tower, a no-fly column) has infinite height: ``|d_h| < r + c_h``. A finite
+cylinder, not a sphere, because a sphere's horizontal radius shrinks with the vertical
+offset: with 70-117 m of vertical separation a 150 m sphere let the horizontal miss fall
+inside the 152.4 m NMAC radius.
 
-    n_ij' p_j >= n_ij' o_ij + r_i + d_safe + margin,
-    n_ij = (pbar_j - o_ij) / |pbar_j - o_ij|        (horizontal only for a cylinder)
+The centres are predicted along the horizon at constant velocity. At every node ``j`` the
+keep-out is linearised about the previous plan's position ``pbar_j``: the half-space of
+the face the linearisation point is furthest outside of, in units of that face's
+clearance (the side, or the top or bottom)::
 
-a half-space tangent to the inflated obstacle, which is convex and exact for the
-plan itself. Near-symmetric encounters (the plan heading at the obstacle with a
+    side:        n_ij' p_j >= n_ij' o_ij + r_i + c_h,  n_ij = [d_h / |d_h|, 0]
+    top/bottom:  s z_j >= s o_z + r_i + c_v,           s = sign(d_z)
+
+which is convex, exact for the plan itself, and the same as the earlier horizontal
+normal at co-altitude. Near-symmetric encounters (the plan heading at the obstacle with a
 lateral offset below ``band`` times the keep-out radius) are resolved by shifting the
 linearisation point to the right of the track, so the aircraft passes the obstacle on
 its left, as the rules of the air have both aircraft of a head-on encounter turn
@@ -139,12 +149,42 @@ def separation(p_plan: np.ndarray, obs: Obstacles, o_pred: np.ndarray) -> np.nda
     return np.sqrt((d * d).sum(axis=2)) - obs.radius[None, :]
 
 
+def keepout_excess(
+    d_n: np.ndarray, radius: np.ndarray, cylinder: np.ndarray, clear_h: float, clear_v: float
+) -> np.ndarray:
+    """How far outside each object's keep-out cylinder a relative position is, m (negative inside).
+
+    Parameters
+    ----------
+    d_n : numpy.ndarray, shape (..., K, 3)
+        Position relative to the objects' centres, NED, m.
+    radius : numpy.ndarray, shape (K,)
+        The objects' radii, m.
+    cylinder : numpy.ndarray of bool, shape (K,)
+        True for an infinite cylinder (no top).
+    clear_h, clear_v : float
+        Horizontal and vertical clearance beyond the radius, m.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., K)
+        ``max(|d_h| - (r + clear_h), |d_z| - (r + clear_v))``, the first term alone for an
+        infinite cylinder: the distance outside the keep-out along the face it is nearest to
+        leaving by (inside, the negative of the smaller depth).
+    """
+    d_n = np.asarray(d_n, float)
+    h = np.sqrt(d_n[..., 0] ** 2 + d_n[..., 1] ** 2) - (radius + clear_h)
+    v = np.where(cylinder, -np.inf, np.abs(d_n[..., 2]) - (radius + clear_v))
+    return np.maximum(h, v)
+
+
 def keepout_rows(
     p_lin: np.ndarray,
     track_n: np.ndarray,
     obs: Obstacles,
     o_pred: np.ndarray,
     clearance: float,
+    clearance_v: float,
     band: float,
     kernels: Kernels | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +199,9 @@ def keepout_rows(
     obs : Obstacles
     o_pred : numpy.ndarray, shape (N, K, 3)
     clearance : float
-        Safety distance plus margin, m.
+        Horizontal clearance: safety distance plus margin, m.
+    clearance_v : float
+        Vertical clearance of a sphere slot's keep-out: safety height plus margin, m.
     band : float
         Right-of-way band as a fraction of the keep-out radius.
     kernels : fmu_src.mpc.kernels.Kernels, optional
@@ -172,11 +214,15 @@ def keepout_rows(
         ``n' p >= lower``.
     """
     if kernels is not None:
-        return kernels.keepout_rows(p_lin, track_n, obs.cylinder, obs.radius, o_pred, clearance, band)
+        return kernels.keepout_rows(p_lin, track_n, obs.cylinder, obs.radius, o_pred, clearance, clearance_v, band)
     d = p_lin[:, None, :] - o_pred
-    if obs.cylinder.any():
-        d[:, obs.cylinder, 2] = 0.0
     r_keep = obs.radius[None, :] + clearance  # (1, K)
+    h_keep = obs.radius[None, :] + clearance_v
+    # The face the linearisation point is furthest outside of, in units of its clearance (an
+    # infinite cylinder has no top): the top or bottom only when strictly further out.
+    d_h = np.sqrt(d[:, :, 0] ** 2 + d[:, :, 1] ** 2)
+    top = (~obs.cylinder[None, :]) & (np.abs(d[:, :, 2]) * r_keep > d_h * h_keep)
+    d[:, :, 2] = 0.0
     t = track_n / np.maximum(np.sqrt((track_n * track_n).sum(axis=1, keepdims=True)), 1e-9)
     right = np.empty_like(t)  # (N, 2)
     right[:, 0], right[:, 1] = -t[:, 1], t[:, 0]
@@ -195,6 +241,11 @@ def keepout_rows(
             [np.broadcast_to(right[:, None, :], d.shape[:2] + (2,)), np.zeros(d.shape[:2] + (1,))], axis=2
         )[degenerate]
     lower = (n * o_pred).sum(axis=2) + r_keep
+    if top.any():
+        s = np.sign(p_lin[:, None, 2] - o_pred[:, :, 2])
+        n[top] = 0.0
+        n[..., 2][top] = s[top]
+        lower[top] = (s * o_pred[:, :, 2] + h_keep)[top]
     return n, lower
 
 
@@ -228,7 +279,7 @@ class SeparationReport:
     critical_slot : int
         Slot of that distance, -1 without one.
     avoidance_active : bool
-        A keep-out constraint is binding (within 1 m) or violated in the plan.
+        A keep-out cylinder is binding (within 1 m) or violated in the plan.
     """
 
     min_separation: float = 1e9
@@ -254,6 +305,7 @@ class KeepoutStage:
     def __init__(self, settings: AvoidanceSettings, tau: np.ndarray, kernels: Kernels | None = None) -> None:
         self.enabled = settings.enabled
         self.clearance = settings.clearance
+        self.clearance_v = settings.clearance_vertical
         self.band = settings.right_of_way_band
         self.tau, self.kernels = tau, kernels
         N = len(tau)
@@ -285,7 +337,9 @@ class KeepoutStage:
         if not (self.enabled and obs.count):
             return self._none
         track = J_plan[1:, 1::-1, 2] * _FLIP
-        n, lo = keepout_rows(plan[1:, 0:3], track, obs, enc.centres, self.clearance, self.band, self.kernels)
+        n, lo = keepout_rows(
+            plan[1:, 0:3], track, obs, enc.centres, self.clearance, self.clearance_v, self.band, self.kernels
+        )
         normals, lower = self._none[0].copy(), self._none[1].copy()
         normals[:, obs.slot], lower[:, obs.slot] = n, lo
         return normals, lower
@@ -297,6 +351,6 @@ class KeepoutStage:
             return SeparationReport()
         sep = separation(X[1:, 0:3], obs, enc.centres)
         j, k = np.unravel_index(np.argmin(sep), sep.shape)
-        return SeparationReport(
-            float(sep[j, k]), int(obs.slot[k]), bool(self.enabled and sep[j, k] <= self.clearance + 1.0)
-        )
+        d = X[1:, None, 0:3] - enc.centres
+        excess = keepout_excess(d, obs.radius, obs.cylinder, self.clearance, self.clearance_v)
+        return SeparationReport(float(sep[j, k]), int(obs.slot[k]), bool(self.enabled and excess.min() <= 1.0))

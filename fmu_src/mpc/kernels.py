@@ -190,7 +190,7 @@ class Kernels:
         lib.uavmpc_position_attitude_jacobian.restype = None
         lib.uavmpc_zoh.argtypes = [_I, _I, _I, _P, _P, _I, _P, _P, _P, _P, _P]
         lib.uavmpc_zoh.restype = _I
-        lib.uavmpc_keepout_rows.argtypes = [_I, _I, _P, _P, _P, _P, _P, _D, _D, _P, _P]
+        lib.uavmpc_keepout_rows.argtypes = [_I, _I, _P, _P, _P, _P, _P, _D, _D, _D, _P, _P]
         lib.uavmpc_keepout_rows.restype = None
         self._lib = lib
 
@@ -260,6 +260,7 @@ class Kernels:
         radius: np.ndarray,
         o_pred: np.ndarray,
         clearance: float,
+        clearance_v: float,
         band: float,
     ) -> tuple[np.ndarray, np.ndarray]:
         """:func:`fmu_src.mpc.avoidance.keepout_rows` on plain arrays: normals (N, K, 3) and lower (N, K), m."""
@@ -276,6 +277,7 @@ class Kernels:
             _ptr(radius),
             _ptr(o_pred),
             float(clearance),
+            float(clearance_v),
             float(band),
             _ptr(normals),
             _ptr(lower),

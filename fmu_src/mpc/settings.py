@@ -169,9 +169,14 @@ class AvoidanceSettings:
     enabled : bool
         Use the obstacle slots (False: fly the mission only).
     safety_distance : float
-        Separation to keep from every obstacle surface or aircraft, m.
+        Horizontal separation to keep from every obstacle surface or aircraft, m: the radius of
+        the keep-out cylinder beyond the object's radius (:mod:`fmu_src.mpc.avoidance`).
+    safety_height : float
+        Vertical separation to keep from an aircraft, intruder or sphere obstacle, m: the
+        half-height of its keep-out cylinder beyond the object's radius.
     safety_margin : float
-        Extra buffer on the keep-out constraints, which hold at the nodes only, m.
+        Extra buffer on the keep-out constraints, which hold at the nodes only, m; added to
+        both the horizontal and the vertical clearance.
     right_of_way_band : float
         Near-symmetric encounters (lateral offset below this fraction of the keep-out radius)
         are resolved by passing right of the obstacle.
@@ -179,6 +184,7 @@ class AvoidanceSettings:
 
     enabled: bool
     safety_distance: float
+    safety_height: float
     safety_margin: float
     right_of_way_band: float
 
@@ -186,6 +192,11 @@ class AvoidanceSettings:
     def clearance(self) -> float:
         """Keep-out radius added to an obstacle's radius, m."""
         return self.safety_distance + self.safety_margin
+
+    @property
+    def clearance_vertical(self) -> float:
+        """Keep-out half-height added to a sphere obstacle's or aircraft's radius, m."""
+        return self.safety_height + self.safety_margin
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,10 @@ REAL_COLUMNS = SLOT_COLUMNS[COL_P:]
 #: Slot kinds (column ``kind``).
 KIND_SPHERE, KIND_CYLINDER = 0, 1
 #: What each kind means, as the model description states it.
-OBSTACLE_KINDS = {KIND_SPHERE: "sphere (or moving intruder)", KIND_CYLINDER: "vertical cylinder (infinite height)"}
+OBSTACLE_KINDS = {
+    KIND_SPHERE: "sphere or moving intruder (kept out of by a finite vertical cylinder)",
+    KIND_CYLINDER: "vertical cylinder (infinite height)",
+}
 
 #: Accepted range of each Real column (the FMU inputs' min and max): positions in m,
 #: velocities in m/s, radius in m. A slot with a value outside is ignored, with a message.

@@ -278,13 +278,16 @@ KERNEL_API int uavmpc_zoh(int K, int n, int m, const double *A, const double *B,
 /*
  * Linearised keep-out rows n' p >= lower at N nodes for K obstacles.
  * p_lin (N, 3) linearisation positions; track (N, 2) horizontal direction of travel;
- * cylinder (K,) 1 for a vertical cylinder; radius (K,); o_pred (N, K, 3) predicted
- * centres; clearance: safety distance plus margin; band: right-of-way band as a
- * fraction of the keep-out radius. Writes normals (N, K, 3) and lower (N, K).
+ * cylinder (K,) 1 for an infinite vertical cylinder; radius (K,); o_pred (N, K, 3)
+ * predicted centres; clearance: horizontal clearance (safety distance plus margin);
+ * clearance_v: vertical clearance of a sphere slot's finite cylinder (safety height plus
+ * margin); band: right-of-way band as a fraction of the keep-out radius. Each row is the
+ * face the linearisation point is furthest outside of, in units of the face's clearance.
+ * Writes normals (N, K, 3) and lower (N, K).
  */
 KERNEL_API void uavmpc_keepout_rows(int N, int K, const double *p_lin, const double *track, const int *cylinder,
-                                    const double *radius, const double *o_pred, double clearance, double band,
-                                    double *normals, double *lower) {
+                                    const double *radius, const double *o_pred, double clearance,
+                                    double clearance_v, double band, double *normals, double *lower) {
     for (int j = 0; j < N; ++j) {
         double t0 = track[2 * j], t1 = track[2 * j + 1];
         double tn = sqrt(t0 * t0 + t1 * t1);
@@ -296,25 +299,27 @@ KERNEL_API void uavmpc_keepout_rows(int N, int K, const double *p_lin, const dou
             const double *o = o_pred + ((size_t)j * K + i) * 3;
             double *nv = normals + ((size_t)j * K + i) * 3;
             double d0 = p_lin[3 * j] - o[0], d1 = p_lin[3 * j + 1] - o[1];
-            double d2 = cylinder[i] ? 0.0 : p_lin[3 * j + 2] - o[2];
-            const double r_keep = radius[i] + clearance;
+            const double dz = p_lin[3 * j + 2] - o[2];
+            const double r_keep = radius[i] + clearance, h_keep = radius[i] + clearance_v;
+            if (!cylinder[i] && fabs(dz) * r_keep > sqrt(d0 * d0 + d1 * d1) * h_keep) {
+                const double s = dz > 0.0 ? 1.0 : -1.0; /* dz != 0 here */
+                nv[0] = 0.0;
+                nv[1] = 0.0;
+                nv[2] = s;
+                lower[(size_t)j * K + i] = s * o[2] + h_keep;
+                continue;
+            }
             const double along = d0 * t0 + d1 * t1, lateral = d0 * r0 + d1 * r1;
             if (along < 0.0 && fabs(lateral) < band * r_keep) {
                 const double shift = band * r_keep - lateral;
                 d0 += shift * r0;
                 d1 += shift * r1;
             }
-            const double norm = sqrt(d0 * d0 + d1 * d1 + d2 * d2);
-            if (norm < 1e-6) {
-                nv[0] = r0;
-                nv[1] = r1;
-                nv[2] = 0.0;
-            } else {
-                nv[0] = d0 / norm;
-                nv[1] = d1 / norm;
-                nv[2] = d2 / norm;
-            }
-            lower[(size_t)j * K + i] = nv[0] * o[0] + nv[1] * o[1] + nv[2] * o[2] + r_keep;
+            const double norm = sqrt(d0 * d0 + d1 * d1);
+            nv[0] = norm < 1e-6 ? r0 : d0 / norm;
+            nv[1] = norm < 1e-6 ? r1 : d1 / norm;
+            nv[2] = 0.0;
+            lower[(size_t)j * K + i] = nv[0] * o[0] + nv[1] * o[1] + r_keep;
         }
     }
 }
