@@ -34,6 +34,9 @@ class FmuSpec:
         CoSimulation flags written to the model description.
     initial_dependencies : dict
         Output name -> parameters its initial value depends on.
+    native_sources : tuple of str
+        The model's C sources and headers for the native build, in ``fmu_src/export/native/``
+        (see :mod:`fmu_src.export.native_build`); empty: no native build of this FMU yet.
     """
 
     key: str
@@ -44,6 +47,7 @@ class FmuSpec:
     data: tuple[str, ...] = ()
     capabilities: dict[str, bool] = field(default_factory=dict)
     initial_dependencies: dict[str, list[str]] = field(default_factory=dict)
+    native_sources: tuple[str, ...] = ()
 
     @property
     def fmu_name(self) -> str:
@@ -105,6 +109,16 @@ SPECS: dict[str, FmuSpec] = {
         "inputs F_b, M_b; outputs the 12 states and the airspeed",
         capabilities=dict(_COMMON_FLAGS),
         initial_dependencies=_plant_initial_dependencies(),
+        native_sources=(
+            "uav_plant_model.c",
+            "uav_plant_model.h",
+            "rigid_body.c",
+            "rigid_body.h",
+            "dryden.c",
+            "dryden.h",
+            "numpy_random.c",
+            "numpy_random.h",
+        ),
     ),
 }
 
