@@ -14,6 +14,9 @@ The logic behind ``build_fmu.py`` and ``uavmpc build``, one job per module:
   controller's kernels (``fmu_src/mpc/native/mpc_kernels.c``, loaded with ctypes); without a C
   compiler each is skipped with a :class:`NativeHostWarning` or :class:`KernelsWarning`;
 * :mod:`.model_description`: completes the ``modelDescription.xml`` pythonfmu wrote;
+* :mod:`.native_build`: the native build (``--backend native``): the generic FMI 2.0 C wrapper
+  ``native/fmi2_cs.c`` around a model's C sources, headers generated from the variable table,
+  compiled with the system C compiler, with the sources in the FMU's ``sources/``;
 * :mod:`.builder`: stages each FMU's files, runs the steps and validates the result;
 * :mod:`.cli`: the command line.
 
@@ -35,6 +38,7 @@ from __future__ import annotations
 from fmu_src.export.builder import PYTHON_ENV, REQUIREMENTS, build_fmus, check_sources
 from fmu_src.export.cli import main, make_parser
 from fmu_src.export.errors import BuildError, KernelsWarning, NativeHostWarning
+from fmu_src.export.native_build import NATIVE_SUBDIR, build_native_fmu, build_native_fmus, has_native_model
 from fmu_src.export.native_steps import (
     COMPILE_TIMEOUT,
     LINUX_PLATFORM,
@@ -67,6 +71,7 @@ __all__ = [
     "LINUX_PLATFORM",
     "NATIVE_HOST_MODES",
     "NATIVE_PROXY_SOURCE",
+    "NATIVE_SUBDIR",
     "PACKAGES",
     "PYTHON_ENV",
     "REQUIREMENTS",
@@ -78,10 +83,13 @@ __all__ = [
     "NativeHostResult",
     "NativeHostWarning",
     "build_fmus",
+    "build_native_fmu",
+    "build_native_fmus",
     "check_sources",
     "find_c_compiler",
     "find_libpython",
     "fmu_is_stale",
+    "has_native_model",
     "import_closure",
     "kernels_step",
     "main",

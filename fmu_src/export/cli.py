@@ -10,9 +10,13 @@ from pathlib import Path
 
 from fmu_src.export.builder import build_fmus, check_sources
 from fmu_src.export.errors import BuildError, KernelsWarning, NativeHostWarning
+from fmu_src.export.native_build import NATIVE_SUBDIR, build_native_fmus, has_native_model
 from fmu_src.export.native_steps import NATIVE_HOST_MODES
 from fmu_src.export.sources import fmu_is_stale
 from fmu_src.export.specs import SPECS
+
+#: Values of --backend: the pythonfmu FMUs, the native (compiled C) FMUs, or both side by side.
+BACKENDS = ("python", "native", "both")
 
 
 def make_parser(prog: str = "build_fmu.py") -> argparse.ArgumentParser:
@@ -32,6 +36,15 @@ def make_parser(prog: str = "build_fmu.py") -> argparse.ArgumentParser:
         help="folder the FMUs are written to (default: %(default)s)",
     )
     p.add_argument("--only", choices=sorted(SPECS), default=None, help="build only this FMU (default: both)")
+    p.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="python",
+        help="which build: 'python' the pythonfmu FMUs in DIR (the model runs in the host's Python with numpy, "
+        f"scipy and osqp), 'native' FMUs compiled from C with the system C compiler into DIR/{NATIVE_SUBDIR} "
+        "(no Python inside; they also carry their C sources), 'both' the two side by side; the controller has no "
+        "native build yet (default: %(default)s)",
+    )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--force", action="store_true", help="rebuild even when the FMU is up to date with the sources")
     mode.add_argument(
@@ -89,12 +102,37 @@ def main(argv: Sequence[str] | None = None, prog: str = "build_fmu.py") -> int:
         return int(e.code) if isinstance(e.code, int) else 2
     which = [args.only] if args.only else sorted(SPECS)
     out: Path = args.out
-    if args.check:
-        stale = [k for k in which if fmu_is_stale(out / SPECS[k].fmu_name)]
+    python_keys = which if args.backend in ("python", "both") else []
+    native_keys = [k for k in which if has_native_model(SPECS[k])] if args.backend in ("native", "both") else []
+    if args.backend != "python":
         for k in which:
-            print(f"{out / SPECS[k].fmu_name}: {'stale' if k in stale else 'up to date'}")
+            if k not in native_keys:
+                if args.only:
+                    print(
+                        f"{prog}: error: {SPECS[k].fmu_name} has no native build yet (its C model is still to be "
+                        "written); use --backend python",
+                        file=sys.stderr,
+                    )
+                    return 2
+                print(f"{SPECS[k].fmu_name}: no native build yet (its C model is still to be written); skipped")
+    native_out = out / NATIVE_SUBDIR
+    targets = [out / SPECS[k].fmu_name for k in python_keys] + [native_out / SPECS[k].fmu_name for k in native_keys]
+    if args.check:
+        stale = [t for t in targets if fmu_is_stale(t)]
+        for t in targets:
+            print(f"{t}: {'stale' if t in stale else 'up to date'}")
         return 1 if stale else 0
     try:
+        if native_keys:
+            native_todo = [k for k in native_keys if args.force or fmu_is_stale(native_out / SPECS[k].fmu_name)]
+            for k in native_keys:
+                if k not in native_todo:
+                    print(f"{native_out / SPECS[k].fmu_name}: up to date (use --force to rebuild)")
+            for path in build_native_fmus(native_out, native_todo).values():
+                print(f"{path}: built (native)")
+        which = python_keys
+        if not which:
+            return 0
         check_sources(which)
         todo = [
             k

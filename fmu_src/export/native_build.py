@@ -32,7 +32,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -41,7 +41,7 @@ import numpy as np
 from fmu_src.export.errors import BuildError
 from fmu_src.export.model_description import completed_model_description
 from fmu_src.export.native_steps import COMPILE_TIMEOUT, LINUX_PLATFORM, _c_string, find_c_compiler
-from fmu_src.export.specs import DEFAULT_STEP, DEFAULT_STOP_TIME, FmuSpec
+from fmu_src.export.specs import DEFAULT_STEP, DEFAULT_STOP_TIME, SPECS, FmuSpec
 from fmu_src.fmi.model_description import LOG_CATEGORIES
 
 #: Folder of the hand-written C sources.
@@ -54,6 +54,9 @@ SOURCES = "sources"
 BUILD_INFO = "resources/build_info.json"
 #: Backend recorded in ``build_info.json``.
 BACKEND = "native"
+#: Sub-folder of the build's output folder that receives the native FMUs (same file names as the
+#: pythonfmu ones, so that both builds sit side by side).
+NATIVE_SUBDIR = "native"
 #: Tool name written to the model description.
 GENERATION_TOOL = "uavmpc native build (fmu_src/export/native_build.py)"
 #: Flags of the binary build. ``-ffp-contract=off``: no fused multiply-add, so that the C does
@@ -100,7 +103,9 @@ def variables_header(spec: FmuSpec) -> str:
     rows, macros = [], []
     for v in spec.table:
         if v.type not in counts:
-            raise BuildError(f"variable {v.name}: type {v.type!r} has no native representation; allowed: {list(counts)}")
+            raise BuildError(
+                f"variable {v.name}: type {v.type!r} has no native representation; allowed: {list(counts)}"
+            )
         if not v.name.isidentifier():
             raise BuildError(f"variable {v.name!r} is not a C identifier")
         index = counts[v.type]
@@ -255,7 +260,9 @@ def numpy_ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             f"extensions, installed with numpy {np.__version__}): {e}"
         ) from None
     if set(found) != set(wanted) or any(len(found[k]) != 256 * 8 for k in wanted):
-        raise BuildError(f"{lib}: the ziggurat tables {list(wanted)} of 256 entries were not found (got {sorted(found)})")
+        raise BuildError(
+            f"{lib}: the ziggurat tables {list(wanted)} of 256 entries were not found (got {sorted(found)})"
+        )
     return (
         np.frombuffer(found["ki_double"], "<u8").copy(),
         np.frombuffer(found["wi_double"], "<f8").copy(),
@@ -272,7 +279,7 @@ def ziggurat_header() -> str:
 
     return "\n".join(
         [
-            f"/* Written by fmu_src/export/native_build.py: numpy {np.__version__}'s ziggurat tables (libnpyrandom.a). */",
+            f"/* Written by fmu_src/export/native_build.py: numpy {np.__version__}'s ziggurat tables. */",
             "#ifndef NUMPY_ZIGGURAT_H",
             "#define NUMPY_ZIGGURAT_H",
             "#include <stdint.h>",
@@ -494,6 +501,25 @@ def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
     return dest
 
 
+def build_native_fmus(out_dir: Path, which: Sequence[str] = ("plant",)) -> dict[str, Path]:
+    """Build the native FMUs ``which`` (keys of :data:`~fmu_src.export.specs.SPECS`) into ``out_dir``.
+
+    Returns
+    -------
+    dict of str to pathlib.Path
+        FMU path by key.
+
+    Raises
+    ------
+    BuildError
+        An unknown key, or as :func:`build_native_fmu`.
+    """
+    unknown = [k for k in which if k not in SPECS]
+    if unknown:
+        raise BuildError(f"unknown FMU(s) {unknown}; choose from {sorted(SPECS)}")
+    return {k: build_native_fmu(SPECS[k], Path(out_dir)) for k in which}
+
+
 def _validate(fmu: Path) -> None:
     """fmpy's validation of the FMU, when fmpy is installed; BuildError on any problem."""
     try:
@@ -511,4 +537,3 @@ def native_is_stale(info: Mapping, spec: FmuSpec) -> bool:
         return info.get("source_sha256") != native_digest(native_sources(spec))
     except BuildError:
         return True
-

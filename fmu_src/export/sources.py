@@ -230,6 +230,9 @@ def fmu_is_stale(fmu_path: Path, roots: Sequence[Path] | None = None) -> bool:
     the ones it ships now, with a binary compiled from another C source, or built without a C
     compiler where there is one now.
 
+    A native FMU (``"backend": "native"`` in its build info) is compared with its C sources and
+    the headers generated from the variable table (:func:`fmu_src.export.native_build.native_is_stale`).
+
     The sources compared are that FMU's own (:func:`source_files`, the FMU found by the model
     name in its ``build_info.json``): an edit of a file the FMU does not ship leaves it fresh.
     The C sources of the proxy and the kernels are not shipped; each step records the hash of
@@ -247,6 +250,10 @@ def fmu_is_stale(fmu_path: Path, roots: Sequence[Path] | None = None) -> bool:
     spec = next((s for s in SPECS.values() if info and s.model_name == info.get("fmu")), None)
     if info is None or spec is None:
         return True
+    if info.get("backend") == "native":  # compiled C: its sources are the C files and generated headers
+        from fmu_src.export.native_build import native_is_stale
+
+        return native_is_stale(info, spec)
     try:
         if info.get("source_sha256") != source_digest(spec, roots)[0]:
             return True
