@@ -553,6 +553,8 @@ static const char *type_name(char type)
     }
 }
 
+static const char *article(char type) { return type == 'I' ? "an" : "a"; }
+
 /* 1 if every value reference is a variable of `type` that may be read (or set) now, else 0
  * with a message; nothing is read or written before all pass. */
 static int check_vrs(const Instance *self, const char *fn, const fmi2ValueReference vr[], size_t n, const void *v,
@@ -573,9 +575,9 @@ static int check_vrs(const Instance *self, const char *fn, const fmi2ValueRefere
         }
         const ModelVariable *var = &model_variables[vr[k]];
         if (var->type != type) {
-            say(self, fmi2Error, "%s: %s: value reference %u is %s, a %s, not a %s: use fmi2%s%s; nothing was done",
-                self->name, fn, vr[k], var->name, type_name(var->type), type_name(type), set ? "Set" : "Get",
-                type_name(var->type));
+            say(self, fmi2Error, "%s: %s: value reference %u is %s, %s %s, not %s %s: use fmi2%s%s; nothing was done",
+                self->name, fn, vr[k], var->name, article(var->type), type_name(var->type), article(type),
+                type_name(type), set ? "Set" : "Get", type_name(var->type));
             return 0;
         }
         if (!set) continue;
