@@ -14,12 +14,12 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
 import sys
 import zipfile
-import zlib
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -99,9 +99,7 @@ def test_source_files_lists_the_c_files_of_sources_and_fmpy_validates(native_fmu
     assert info["backend"] == "native" and info["guid"] == read_model_description(str(native_fmu)).guid
 
 
-def test_binary_needs_only_libc_and_libm_and_no_file_names_the_build_machine(
-    native_fmu: Path, tmp_path: Path
-) -> None:
+def test_binary_needs_only_libc_and_libm_and_no_file_names_the_build_machine(native_fmu: Path, tmp_path: Path) -> None:
     with zipfile.ZipFile(native_fmu) as z:
         members = {n: z.read(n) for n in z.namelist()}
     so = tmp_path / "plant.so"
@@ -142,7 +140,7 @@ def test_cli_builds_both_side_by_side_checks_them_and_refuses_a_native_controlle
     info["source_sha256"] = "0" * 64
     from fmu_src.export.model_description import rewrite_fmu
 
-    rewrite_fmu(native, {build.BUILD_INFO: __import__("json").dumps(info).encode()})
+    rewrite_fmu(native, {build.BUILD_INFO: json.dumps(info).encode()})
     assert build.fmu_is_stale(native)
     assert build.main(["--out", str(out), "--backend", "native", "--check"]) == 1
     # the controller has no native model yet: skipped with a note, or an error when asked for
