@@ -583,3 +583,18 @@ for reals, ints in (({"F_x_min": 900.0}, {}), ({"F_z_max": -2000.0}, {}), ({"v_b
             plant_from_parameters({**defaults(PLANT_VARIABLES), **reals, **ints})
         prefix = "invalid turbulence parameters: " if ints else "invalid airframe parameters: "
         assert f"LOG 3 {prefix}{e.value}" in r.stdout, (str(e.value), r.stdout)
+
+
+def test_fmutool_check_is_clean(native_fmu: Path) -> None:
+    """fmu-manipulation-toolbox's conformity and semantic checks of the native FMU."""
+    import shutil
+
+    beside = Path(sys.executable).with_name("fmutool")  # the test extra installs it beside python
+    exe = str(beside) if beside.exists() else shutil.which("fmutool")
+    if exe is None:
+        pytest.skip("fmutool (fmu-manipulation-toolbox, a test extra) is not installed")
+    out = subprocess.run([exe, "-input", str(native_fmu), "-check"], capture_output=True, text=True, timeout=120)
+    text = out.stdout + out.stderr
+    assert out.returncode == 0, text
+    assert "compliant with FMI-2.0" in text and "No semantic error" in text, text
+    assert "ERROR" not in text.replace("No semantic error", ""), text

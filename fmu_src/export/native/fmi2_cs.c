@@ -691,6 +691,12 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
         return fmi2Error;
     }
     int st = model_step(&self->model, &self->values, t, h, &self->log);
+    if (st == MODEL_FATAL) { /* the model says its memory is no longer an instance's: nothing can go on */
+        self->phase = PHASE_FATAL;
+        say(self, fmi2Fatal, "%s: fmi2DoStep: fatal error of the model (see above); only fmi2FreeInstance is possible",
+            self->name);
+        return fmi2Fatal;
+    }
     if (st >= MODEL_ERROR) {
         self->phase = PHASE_ERROR;
         return fmi2Error;

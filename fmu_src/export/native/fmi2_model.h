@@ -67,7 +67,9 @@ const char *model_repr(double x, char *buf);
  *   wrapper) and set the initial outputs. Returns MODEL_OK, or MODEL_ERROR after logging each
  *   problem (the instance then stays uninitialised).
  * model_step: advance from t by h (h >= 0, already checked), reading the inputs and writing
- *   the outputs; MODEL_OK or MODEL_WARNING, MODEL_ERROR (logged) when the step cannot be taken.
+ *   the outputs; MODEL_OK or MODEL_WARNING, MODEL_ERROR (logged) when the step cannot be taken
+ *   (the instance can be restored or reset), MODEL_FATAL only when the model's own data can no
+ *   longer be trusted (every later call but fmi2FreeInstance is then refused).
  * Hidden state, for the FMU states: MODEL_HIDDEN_REALS doubles and MODEL_HIDDEN_WORDS 64-bit
  *   words (fmu_model.h). model_get_hidden writes them; model_set_hidden rebuilds the model from
  *   `values` (the state's parameter values) and the hidden words, checking them whole, into

@@ -51,7 +51,7 @@ void euler_from_quat(const double q[4], double e[3])
 }
 
 /* plant/dynamics.py _drag: quadratic drag on the air-relative velocity, body axes, N. */
-static void drag(double u, double v, double w, const double R[3][3], const Forcing *f, double d[3])
+static void drag(double u, double v, double w, double R[3][3], const Forcing *f, double d[3])
 {
     if (f->wind_n != NULL) {
         double wn = f->wind_n[0], we = f->wind_n[1], wd = f->wind_n[2];
