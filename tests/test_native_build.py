@@ -149,11 +149,12 @@ def test_cli_builds_both_side_by_side_checks_them_and_refuses_a_native_controlle
     assert build.main(["--out", str(out), "--backend", "native", "--only", "controller"]) == 2
     assert "UavMpcController.fmu has no native build yet" in capsys.readouterr().err
     assert not (out / "native" / "UavMpcController.fmu").exists()
-    # uavmpc build forwards the flag to the same parser
+    # uavmpc build forwards the flag to the same parser (the rebuild above made the native FMU fresh)
     from orchestrator.cli import main as uavmpc
 
-    assert uavmpc(["build", "--out", str(tmp_path / "u"), "--backend", "native", "--only", "plant"]) == 0
-    assert (tmp_path / "u" / "native" / "UavPlant.fmu").is_file()
+    capsys.readouterr()
+    assert uavmpc(["build", "--out", str(out), "--backend", "native", "--check"]) == 0
+    assert f"{out / 'native' / 'UavPlant.fmu'}: up to date" in capsys.readouterr().out
 
 
 def test_native_build_without_a_c_compiler_is_a_clear_error(

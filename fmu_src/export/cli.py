@@ -24,9 +24,9 @@ def make_parser(prog: str = "build_fmu.py") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog=prog,
         description="Build the FMI 2.0 co-simulation FMUs of the UAV MPC project (UavMpcController.fmu and "
-        "UavPlant.fmu) with pythonfmu, complete their modelDescription.xml (units, ranges, model structure) "
-        "and check them with fmpy's validation. An FMU whose recorded source hash matches the current "
-        "sources of plant/ and fmu_src/ is left alone unless --force is given.",
+        "UavPlant.fmu) with pythonfmu (or, with --backend native, compiled from C), complete their "
+        "modelDescription.xml (units, ranges, model structure) and check them with fmpy's validation. An FMU "
+        "whose recorded source hash matches the current sources is left alone unless --force is given.",
     )
     p.add_argument(
         "--out",
