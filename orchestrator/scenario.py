@@ -23,6 +23,7 @@ Example::
     name = "uav1"
     avoid = true                          # false: flies its mission, ignores the others
     sees = ["intruder1", "tower"]         # optional; default: every other object
+    detection_range = 3000.0              # m, optional: traffic further away is not seen (default: any range)
     position_ned = [0.0, 0.0, -1000.0]    # m
     speed = 75.0                          # m/s along body x
     heading_deg = 0.0                     # or heading = <rad>
@@ -181,6 +182,9 @@ class Aircraft:
     plant: dict[str, float] = field(default_factory=dict)
     avoid: bool = True
     sees: list[str] | None = None
+    # m: aircraft and intruders further away (3-D) are not given to its controller (a sensor's
+    # range); static obstacles are known (a map) at any range
+    detection_range: float = math.inf
     safety_distance: float = 152.4
     safety_height: float = 152.4
     avoidance_on: bool = True  # run-time switch (the suite's "avoidance off"); ``avoid`` is the declaration
@@ -542,6 +546,7 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
             "plant",
             "avoid",
             "sees",
+            "detection_range",
             "wind_estimate_error_ned",
         }
         c.table(a, p, keys, {"position_ned", "waypoints_ned"})
@@ -597,6 +602,11 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
                 plant=c.overrides(a.get("plant", {}), f"{p}.plant", _PLANT_PARAMS, _PLANT_RESERVED),
                 avoid=c.boolean(a.get("avoid", True), f"{p}.avoid"),
                 sees=c.names(a["sees"], f"{p}.sees") if "sees" in a else None,
+                detection_range=(
+                    c.number(a["detection_range"], f"{p}.detection_range", 0.0, 1e6, lo_open=True)
+                    if "detection_range" in a
+                    else math.inf
+                ),
                 safety_distance=sim.safety_distance,
                 safety_height=sim.safety_height,
                 wind_estimate_error_ned=c.vector3(

@@ -151,6 +151,28 @@ def test_world_gives_each_aircraft_its_nearest_objects():
     assert math.isclose(slots[0, 8], 10.0)
 
 
+def test_detection_range_hides_far_traffic_not_obstacles():
+    """Traffic beyond the aircraft's detection range (3-D) gets no slot; a static obstacle at any range does."""
+    d = _base(
+        intruder=[{"name": "i1", "position_ned": [2500.0, 0.0, -1000.0], "velocity_ned": [-75.0, 0.0, 0.0]}],
+        obstacle=[{"name": "o1", "kind": "cylinder", "position_ned": [9000.0, 0.0, 0.0], "radius": 10.0}],
+    )
+    d["aircraft"][0]["detection_range"] = 2000.0
+    scn = parse_scenario(d, "w.toml")
+    assert scn.aircraft[0].detection_range == 2000.0
+    w = World(scn)
+    y = np.zeros(16)
+    y[2] = -1000.0
+    w.update(0.0, [y], np.array([0, 1, 2]), np.array([12, 13, 14]))
+    slots = w.slots(0).reshape(8, 9)
+    assert slots[:, 0].sum() == 1.0 and slots[0, 1] == 1.0  # only the tower, 9 km away
+    w.update(7.0, [y], np.array([0, 1, 2]), np.array([12, 13, 14]))  # the intruder at 1975 m
+    slots = w.slots(0).reshape(8, 9)
+    assert slots[:, 0].sum() == 2.0 and slots[0, 2] == 2500.0 - 7.0 * 75.0
+    assert "detection_range" in _error({**d, "aircraft": [{**d["aircraft"][0], "detection_range": 0.0}]})
+    assert math.isinf(parse_scenario(_base(), "w.toml").aircraft[0].detection_range)
+
+
 def test_scenario_name_is_a_plain_file_name():
     for bad in ("/tmp/x", "../x", "..", ".", "a/b", "a\\b", "a\0b", "x" * 65, ""):
         msg = _error(_base(name=bad))

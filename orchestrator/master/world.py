@@ -48,6 +48,11 @@ class World:
         Shape (n_aircraft + n_objects,): slot kind (``KIND_SPHERE`` for an aircraft).
     visible : list of numpy.ndarray
         Per aircraft, the indices of what it sees (its ``sees`` list, default everything but itself).
+    moving : numpy.ndarray of bool
+        Shape (n_aircraft + n_objects,): an aircraft or an intruder (traffic a sensor must detect),
+        not a static obstacle.
+    detection_range : numpy.ndarray
+        Shape (n_aircraft,): each aircraft's detection range for traffic, m (inf: any range).
     """
 
     def __init__(self, scenario: Scenario) -> None:
@@ -70,6 +75,8 @@ class World:
             seen = [k for k in range(n) if k != i] if ac.sees is None else [self.names.index(nm) for nm in ac.sees]
             self.visible.append(np.array(seen, int))
         self.n_ac = n_ac
+        self.moving = np.array([True] * n_ac + [o.role == "intruder" for o in scenario.objects], bool)
+        self.detection_range = np.array([ac.detection_range for ac in scenario.aircraft], float)
 
     @property
     def object_positions(self) -> np.ndarray:
@@ -97,10 +104,15 @@ class World:
     def slots(self, i: int) -> np.ndarray:
         """Obstacle-slot input values of aircraft ``i``: its nearest visible objects, flattened.
 
-        The distance is to the object's surface, horizontal for a cylinder. Returns shape
-        (MAX_OBSTACLES * N_OBS_FIELDS,), in the order of :data:`OBSTACLE_INPUTS`; unused slots are zero.
+        The distance is to the object's surface, horizontal for a cylinder. Traffic (aircraft and
+        intruders) beyond the aircraft's detection range (3-D, to the centre) is not seen. Returns
+        shape (MAX_OBSTACLES * N_OBS_FIELDS,), in the order of :data:`OBSTACLE_INPUTS`; unused slots
+        are zero.
         """
         seen = self.visible[i]
+        if np.isfinite(self.detection_range[i]):
+            far = np.linalg.norm(self.p[seen] - self.p[i], axis=1) > self.detection_range[i]
+            seen = seen[~(far & self.moving[seen])]
         d = self.p[seen] - self.p[i]
         d[self.kind[seen] == KIND_CYLINDER, 2] = 0.0
         dist = np.linalg.norm(d, axis=1) - self.radius[seen]
