@@ -14,7 +14,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import math
 import tempfile
 from pathlib import Path
 
@@ -46,9 +45,7 @@ def main() -> None:
             for frm in QUARTERS:
                 scn = load_scenario(shipped_scenarios()[name])
                 scn.simulation.plant = "python"
-                to = math.radians(frm) + math.pi  # the wind blows towards the opposite direction
-                for ac in scn.aircraft:
-                    ac.plant.update(wind_n_x=speed * math.cos(to), wind_n_y=speed * math.sin(to), wind_n_z=0.0)
+                scn.set_wind(speed, frm)
                 res = run(scn, fmus["controller"], None, progress=False)
                 m = run_metrics(res)
                 pairs = m["pairs"]

@@ -239,6 +239,44 @@ class Scenario:
         for ac in self.aircraft:
             ac.avoidance_on = on
 
+    def set_wind(self, speed: float, from_deg: float) -> None:
+        """A steady horizontal wind for every aircraft's plant (``wind_n_*``), replacing its own.
+
+        Parameters
+        ----------
+        speed : float
+            m/s, within the plant's wind range.
+        from_deg : float
+            The direction it blows from, degrees clockwise from north (the meteorological
+            convention; the ``wind_n_*`` vector points the other way).
+
+        Raises
+        ------
+        ScenarioError
+            See :func:`wind_from`.
+        """
+        w = wind_from(speed, from_deg)
+        for ac in self.aircraft:
+            ac.plant.update(wind_n_x=w[0], wind_n_y=w[1], wind_n_z=0.0)
+
+
+def wind_from(speed: float, from_deg: float, where: str = "wind") -> tuple[float, float, float]:
+    """The NED wind vector (m/s) of a horizontal wind of ``speed`` m/s blowing from ``from_deg`` (from north).
+
+    Raises
+    ------
+    ScenarioError
+        ``speed`` is not within ``[0, WIND_MAX]`` or ``from_deg`` is not finite; the message
+        starts with ``where``.
+    """
+    if not (math.isfinite(speed) and 0.0 <= speed <= WIND_MAX and math.isfinite(from_deg)):
+        raise ScenarioError(
+            f"{where}: {speed!r} m/s from {from_deg!r} deg: the speed must be within [0, {WIND_MAX:g}] m/s "
+            "and the direction finite"
+        )
+    to = math.radians(from_deg) + math.pi  # it blows towards the opposite direction
+    return (speed * math.cos(to), speed * math.sin(to), 0.0)
+
 
 def show_path(path: Any, limit: int = 200) -> str:
     """A file name for an error message: as it is when printable and short, else :func:`show`."""

@@ -481,6 +481,16 @@ def test_results_folder_that_is_not_results_is_refused(tmp_path: Path, capsys: p
     assert (out / "default" / "notes.txt").read_text() == "mine" and not (tmp_path / "dist").exists()
 
 
+@pytest.mark.parametrize("argv", [["--wind", "500"], ["--wind", "nan"], ["--wind", "20", "--wind-from", "inf"]])
+def test_a_bad_suite_wind_is_one_line_before_any_build(
+    tmp_path: Path, capsys: pytest.CaptureFixture, argv: list[str]
+) -> None:
+    code = cli.main(["suite", "--only", "head_on", "--dist", str(tmp_path / "dist"), "--out", str(tmp_path), *argv])
+    line = _one_line(capsys.readouterr().err)
+    assert code == 2 and "--wind/--wind-from" in line and "m/s" in line
+    assert not (tmp_path / "dist").exists()
+
+
 def test_unknown_option_is_one_line(capsys: pytest.CaptureFixture) -> None:
     assert cli.main(["run", "--no-such-option"]) == 2
     assert "--no-such-option" in _one_line(capsys.readouterr().err)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from orchestrator.master import World
-from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario, shipped_scenarios
+from orchestrator.scenario import ScenarioError, load_scenario, parse_scenario, shipped_scenarios, wind_from
 
 
 def _base(**over):
@@ -171,6 +171,18 @@ def test_detection_range_hides_far_traffic_not_obstacles():
     assert slots[:, 0].sum() == 2.0 and slots[0, 2] == 2500.0 - 7.0 * 75.0
     assert "detection_range" in _error({**d, "aircraft": [{**d["aircraft"][0], "detection_range": 0.0}]})
     assert math.isinf(parse_scenario(_base(), "w.toml").aircraft[0].detection_range)
+
+
+def test_set_wind_is_the_meteorological_direction():
+    """Wind from the north blows south: wind_n = (-V, 0, 0); from 090 (east) it blows west."""
+    scn = parse_scenario(_base(aircraft=_base()["aircraft"] * 1), "w.toml")
+    scn.set_wind(20.0, 0.0)
+    p = scn.aircraft[0].plant
+    np.testing.assert_allclose([p["wind_n_x"], p["wind_n_y"], p["wind_n_z"]], [-20.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(wind_from(10.0, 90.0), [0.0, -10.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(wind_from(10.0, 225.0), [10.0 / math.sqrt(2), 10.0 / math.sqrt(2), 0.0], atol=1e-12)
+    with pytest.raises(ScenarioError, match="within"):
+        scn.set_wind(-1.0, 0.0)
 
 
 def test_scenario_name_is_a_plain_file_name():

@@ -34,6 +34,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="NAME=VALUE",
         help="controller parameter for every aircraft of every scenario, e.g. --set prediction_model=2 (repeatable)",
     )
+    su.add_argument(
+        "--wind",
+        type=float,
+        metavar="SPEED",
+        help="fly every scenario in a steady wind of SPEED m/s (replacing the scenarios' own), once per --wind-from",
+    )
+    su.add_argument(
+        "--wind-from",
+        type=float,
+        nargs="+",
+        default=[0.0, 90.0, 180.0, 270.0],
+        metavar="DEG",
+        help="directions the --wind blows from, degrees from north (default: %(default)s)",
+    )
     su.add_argument("--out", type=Path, default=Path("results"), help="folder of the suite JSON (default: %(default)s)")
     su.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
 
@@ -45,10 +59,13 @@ def _suite_one(job: tuple) -> dict:
     from orchestrator.metrics import run_metrics, suite_row
     from orchestrator.scenario import load_scenario
 
-    name, path, avoid, controller_fmu, plant_fmu, overrides = job
+    name, path, avoid, controller_fmu, plant_fmu, overrides, wind = job
     scn = load_scenario(path)
     scn.set_avoidance(avoid)
     _apply_overrides(scn, overrides)
+    if wind is not None:
+        scn.set_wind(*wind)
+        name = scn.name = f"{scn.name}_wind{wind[0]:g}_from{wind[1]:03.0f}"
     try:
         res = run(scn, controller_fmu, plant_fmu, progress=False)
     except MasterError as exc:
@@ -64,10 +81,13 @@ def main(args: argparse.Namespace) -> int:
     from orchestrator.commands.shared import _apply_overrides, ensure_fmus_or_none, error
     from orchestrator.master import Terminated
     from orchestrator.metrics import format_suite
-    from orchestrator.scenario import ScenarioError, load_scenario, shipped_scenarios
+    from orchestrator.scenario import ScenarioError, load_scenario, shipped_scenarios, wind_from
 
     try:
         _apply_overrides(None, args.set)  # validate the --set values before building anything
+        if args.wind is not None:
+            for d in args.wind_from:
+                wind_from(args.wind, d, "--wind/--wind-from")
     except ScenarioError as exc:
         error("suite", exc)
         return 2
@@ -81,7 +101,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"uavmpc suite: error: no encounter scenario matches {args.only}", file=sys.stderr)
         return 2
     avoid = not args.no_avoid
-    jobs = [(n, str(p), avoid, fmus["controller"], fmus["plant"], args.set) for n, p in encounters]
+    winds = [None] if args.wind is None else [(args.wind, d) for d in args.wind_from]
+    jobs = [(n, str(p), avoid, fmus["controller"], fmus["plant"], args.set, w) for n, p in encounters for w in winds]
     print(
         f"running {len(jobs)} scenarios with avoidance {'on' if avoid else 'OFF'} ({args.jobs} workers) ...",
         file=sys.stderr,
