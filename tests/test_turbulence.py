@@ -592,7 +592,26 @@ def test_default_mission_in_moderate_turbulence(moderate_run):
     assert all(d <= a + WAYPOINT_TOLERANCE for d, a in zip(m["waypoint_miss"], m["waypoint_allowance"]))
     assert m["mission_complete"]
     assert m["solver_failures"] == 0
-    assert m["max_bank"] <= np.radians(47.0)
+    assert m["limit_exceedances_total"] == 0, m["limit_exceedances"]  # bank, pitch, airspeed, stall, climb, descent
+
+
+def test_head_on_in_moderate_turbulence(fmus):
+    """The shipped head-on encounter with moderate turbulence on the plant (seed 7): the keep-out
+    holds, the speed stays in its band, the waypoint is reached, no solver failure and no sample
+    beyond a protection (measured: 166.7 m, bank at most 24.0 deg, 0 exceedances)."""
+    from orchestrator.master import run
+    from orchestrator.metrics import run_metrics, suite_row
+    from orchestrator.scenario import load_scenario
+
+    scn = load_scenario("head_on")
+    for ac in scn.aircraft:
+        ac.plant.update(turbulence=2, turbulence_seed=7)
+    m = run_metrics(run(scn, fmus["controller"], fmus["plant"], progress=False))
+    a = m["aircraft"]["uav1"]
+    assert suite_row(m, avoid=True)["pass"]
+    assert m["pairs"] and not any(p["loss_of_separation"] or p["nmac"] for p in m["pairs"])
+    assert a["max_dev_cruise"] <= 0.05 * 75.0 and a["solver_failures"] == 0
+    assert a["limit_exceedances_total"] == 0, a["limit_exceedances"]
 
 
 def test_python_plant_flies_the_same_turbulent_mission(fmus, moderate_run, tmp_path):

@@ -134,24 +134,29 @@ def test_the_master_feeds_the_plants_wind_and_the_estimate_error(fmus: dict) -> 
     assert np.max(np.abs(known.aircraft[0].signal("cross_track_error")[-200:])) <= 5.0
 
 
-@pytest.mark.parametrize("wind_from_deg", [0.0, 90.0])
-def test_head_on_in_a_20_m_s_wind_keeps_the_safety_distance(fmus: dict, wind_from_deg: float) -> None:
-    """The shipped head-on encounter in a 20 m/s head wind and crosswind (measured: 164.8 and
-    164.5 m, airspeed within 1.2 and 0.3 % of the command; 5.2 % in the crosswind's avoidance turn
-    before the references took the wind at the plan's attitudes)."""
+@pytest.mark.parametrize(
+    "name, wind_from_deg", [("head_on", 0.0), ("head_on", 90.0), ("crossing_right", 180.0), ("crossing_right", 270.0)]
+)
+def test_encounters_in_a_20_m_s_wind_keep_the_safety_distance(fmus: dict, name: str, wind_from_deg: float) -> None:
+    """Shipped encounters in a 20 m/s head wind, crosswind and tail wind (all 16 of head-on and
+    crossing, 10 and 20 m/s, four directions: benchmarks/wind_encounters.py). The keep-out holds,
+    and the airspeed stays within 5 % of the command on every sample after the first 5 s (measured:
+    at most 1.6 %; 5.2 % in the head-on crosswind's avoidance turn before the references took the
+    wind at the plan's attitudes), with no sample beyond a protection."""
     from orchestrator.metrics import run_metrics
     from orchestrator.scenario import load_scenario, shipped_scenarios
 
-    scn = load_scenario(shipped_scenarios()["head_on"])
+    scn = load_scenario(shipped_scenarios()[name])
     scn.simulation.plant = "python"
-    to = math.radians(wind_from_deg) + math.pi
-    for ac in scn.aircraft:
-        ac.plant.update(wind_n_x=20.0 * math.cos(to), wind_n_y=20.0 * math.sin(to), wind_n_z=0.0)
+    scn.set_wind(20.0, wind_from_deg)
     res = run(scn, fmus["controller"], None, progress=False)
-    pairs = run_metrics(res)["pairs"]
-    assert pairs and all(p["min_separation"] >= scn.simulation.safety_distance and not p["nmac"] for p in pairs)
+    m = run_metrics(res)
+    pairs = m["pairs"]
+    assert pairs and not any(p["loss_of_separation"] or p["nmac"] for p in pairs), pairs
+    assert all(p["min_separation"] >= scn.simulation.safety_distance for p in pairs)
     air = res.aircraft[0].signal("airspeed")[50:]
-    np.testing.assert_allclose(air, V, rtol=0.10)  # the turn tolerance of the metrics
+    np.testing.assert_allclose(air, V, rtol=0.05)
+    assert m["aircraft"]["uav1"]["limit_exceedances_total"] == 0
 
 
 def test_a_wind_estimate_beyond_the_controller_input_range_is_a_scenario_error() -> None:
