@@ -283,9 +283,39 @@ def classify(
     p_own_n, v_own_n, p_intr_n, v_intr_n = np.broadcast_arrays(
         *(np.asarray(x, float) for x in (p_own_n, v_own_n, p_intr_n, v_intr_n))
     )
+    conflict = in_conflict(p_intr_n - p_own_n, v_intr_n - v_own_n, rules)
+    out = geometry_class(v_own_n, v_intr_n, rules, course_own, course_intr)
+    return np.where(conflict, out, EncounterClass.NO_CONFLICT).astype(int)
+
+
+def geometry_class(
+    v_own_n: np.ndarray,
+    v_intr_n: np.ndarray,
+    rules: RulesOfTheAir = RULES_OF_THE_AIR,
+    course_own: np.ndarray | None = None,
+    course_intr: np.ndarray | None = None,
+) -> np.ndarray:
+    """The class the geometry would have if the pair were in conflict, shape ``(...)``.
+
+    :func:`classify` without its conflict test (never :attr:`EncounterClass.NO_CONFLICT`): for
+    a caller with its own conflict test, such as the resolution layer, whose kinematic
+    trajectories find conflicts that the straight-line test of :func:`in_conflict` does not.
+
+    Parameters
+    ----------
+    v_own_n, v_intr_n : numpy.ndarray, shape (..., 3)
+        Ground velocities, NED, m/s.
+    rules : RulesOfTheAir
+    course_own, course_intr : numpy.ndarray, shape (...), optional
+        Reference directions, rad (see :func:`classify`).
+
+    Returns
+    -------
+    numpy.ndarray of int, shape (...)
+    """
+    v_own_n, v_intr_n = np.broadcast_arrays(np.asarray(v_own_n, float), np.asarray(v_intr_n, float))
     chi_o = track(v_own_n) if course_own is None else np.asarray(course_own, float)
     chi_i = track(v_intr_n) if course_intr is None else np.asarray(course_intr, float)
-    conflict = in_conflict(p_intr_n - p_own_n, v_intr_n - v_own_n, rules)
     head_on = np.abs(wrap_angle(chi_i - chi_o - np.pi)) <= rules.head_on_band
     rear = np.pi - rules.overtaking_sector
     seen_by_own = approach_bearing(v_own_n, v_intr_n, chi_o)
@@ -293,8 +323,7 @@ def classify(
     out = np.where(seen_by_own > 0.0, EncounterClass.CONVERGING_RIGHT, EncounterClass.CONVERGING_LEFT)
     out = np.where(np.abs(seen_by_intr) > rear, EncounterClass.OVERTAKING, out)
     out = np.where(np.abs(seen_by_own) > rear, EncounterClass.OVERTAKEN, out)
-    out = np.where(head_on, EncounterClass.HEAD_ON, out)
-    return np.where(conflict, out, EncounterClass.NO_CONFLICT).astype(int)
+    return np.where(head_on, EncounterClass.HEAD_ON, out).astype(int)
 
 
 def role(encounter_class: np.ndarray | int) -> np.ndarray:
