@@ -40,6 +40,7 @@ an interval the same way.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from dataclasses import dataclass
@@ -238,7 +239,7 @@ def _quadratic_interval(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np
     disc = b * b - 4.0 * a * c
     moving = a > _A_MIN
     ok = moving & (disc >= 0.0)
-    sq = np.sqrt(np.where(ok, disc, 0.0))
+    sq = np.sqrt(np.maximum(disc, 0.0))
     inv = 0.5 / np.where(moving, a, 1.0)
     lo = np.where(ok, (-b - sq) * inv, np.inf)
     hi = np.where(ok, (-b + sq) * inv, -np.inf)
@@ -248,14 +249,23 @@ def _quadratic_interval(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np
     return lo, hi
 
 
-def _vertical_interval(sz: np.ndarray, vz: np.ndarray, z_thr: float, t_coa: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where ``|sz + vz t| <= z_thr``, or the altitudes converge with ``t_coa`` or less to co-altitude."""
+def _vertical_interval(sz: np.ndarray, vz: np.ndarray, z_thr, t_coa: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where ``|sz + vz t| <= z_thr``, or the altitudes converge with ``t_coa`` or less to co-altitude.
+
+    ``z_thr`` may be a column of thresholds, shape (k, 1), giving k rows; ``t_coa`` applies to the
+    first row only.
+    """
     moving = np.abs(vz) > _VZ_MIN
     inv = 1.0 / np.where(moving, vz, 1.0)
     t1, t2 = (-z_thr - sz) * inv, (z_thr - sz) * inv
     lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
     if t_coa > 0.0:  # co-altitude at -sz / vz lies inside the band; the window reaches t_coa before it
-        lo = np.minimum(lo, -sz * inv - t_coa)
+        first = np.minimum(lo[0] if lo.ndim > sz.ndim else lo, -sz * inv - t_coa)
+        if lo.ndim > sz.ndim:
+            lo = lo.copy()
+            lo[0] = first
+        else:
+            lo = first
     if not moving.all():
         level_in = ~moving & (np.abs(sz) <= z_thr)
         lo = np.where(moving, lo, np.where(level_in, -np.inf, np.inf))
@@ -271,21 +281,26 @@ def _windows(s_n: np.ndarray, v_n: np.ndarray, duration, volume: WellClearVolume
     sv = sx * vx + sy * vy
     r2 = sx * sx + sy * sy
     d2 = volume.dmod * volume.dmod
-    lo1, hi1 = _quadratic_interval(a, 2.0 * sv, r2 - d2)
     T = volume.tau_mod
-    lo2, hi2 = _quadratic_interval(a, 2.0 * sv + T * a, r2 + T * sv - d2)
+    # The quadratics stacked: inside DMOD, the modified-tau test (and inside the NMAC radius).
+    rows_b = [2.0 * sv, 2.0 * sv + T * a]
+    rows_c = [r2 - d2, r2 + T * sv - d2]
+    if nmac is not None:
+        rows_b.append(rows_b[0])
+        rows_c.append(r2 - nmac.horizontal**2)
+    lo, hi = _quadratic_interval(a, np.stack(rows_b), np.stack(rows_c))
     moving = a > _A_MIN
     miss2 = r2 - np.where(moving, sv * sv / np.where(moving, a, 1.0), 0.0)
     tau_ok = miss2 <= volume.hmd * volume.hmd
-    lo_h = np.where(tau_ok, np.minimum(lo1, lo2), lo1)
-    hi_h = np.where(tau_ok, np.maximum(hi1, hi2), hi1)
-    lo_z, hi_z = _vertical_interval(sz, vz, volume.z_thr, volume.t_coa)
-    lowc = np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration)
+    lo_h = np.where(tau_ok, np.minimum(lo[0], lo[1]), lo[0])
+    hi_h = np.where(tau_ok, np.maximum(hi[0], hi[1]), hi[0])
     if nmac is None:
-        return lowc
-    lo_h, hi_h = _quadratic_interval(a, 2.0 * sv, r2 - nmac.horizontal**2)
-    lo_z, hi_z = _vertical_interval(sz, vz, nmac.vertical, 0.0)
-    return (*lowc, np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration))
+        lo_z, hi_z = _vertical_interval(sz, vz, volume.z_thr, volume.t_coa)
+        return np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration)
+    lo_z, hi_z = _vertical_interval(sz, vz, np.array([[volume.z_thr], [nmac.vertical]]), volume.t_coa)
+    lo_h, hi_h = np.stack([lo_h, lo[2]]), np.stack([hi_h, hi[2]])
+    lo_w, hi_w = np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration)
+    return lo_w[0], hi_w[0], lo_w[1], hi_w[1]
 
 
 def lowc_window(
@@ -594,8 +609,36 @@ def compute_bands(
     p_own_n = np.asarray(p_own_n, float).reshape(3)
     rel_p = np.asarray(p_intr_n, float).reshape(-1, 3) - p_own_n
     v_i = np.asarray(v_intr_n, float).reshape(-1, 3)
-    bands = _evaluate(own, perf, cfg, float(p_own_n[2]), rel_p, v_i, dims, recovery)
+    near = _within_reach(own, perf, cfg, rel_p, v_i)
+    bands = _evaluate(own, perf, cfg, float(p_own_n[2]), rel_p[near], v_i[near], dims, recovery)
+    if not near.all():  # the intruders out of reach lose well clear with no candidate
+        bands = [_widen(b, near) for b in bands]
     return Bands(*bands, look_ahead=cfg.look_ahead, airspeed=own.airspeed)
+
+
+def _within_reach(own: OwnshipNow, perf: OwnshipPerformance, cfg: BandSettings, rel_p, v_i) -> np.ndarray:
+    """The intruders that some candidate could bring into the well-clear volume within the look-ahead.
+
+    The separation closes at most at the sum of the speeds: horizontally the intruder's plus the
+    fastest ground speed the ownship can fly, vertically the intruder's plus the faster vertical limit.
+    """
+    T = cfg.look_ahead
+    wind = math.hypot(*own.wind_ne)
+    own_h = max(perf.speed_max, own.airspeed) + wind
+    own_v = max(perf.climb_rate_max, perf.descent_rate_max, abs(own.v_n[2]))
+    reach_h = (np.hypot(v_i[:, 0], v_i[:, 1]) + own_h) * T + max(cfg.volume.dmod, cfg.volume.hmd)
+    reach_v = (np.abs(v_i[:, 2]) + own_v) * T + cfg.volume.z_thr
+    return (np.hypot(rel_p[:, 0], rel_p[:, 1]) <= reach_h) & (np.abs(rel_p[:, 2]) <= reach_v)
+
+
+def _widen(band: Band, near: np.ndarray) -> Band:
+    """The band with the columns of the intruders out of reach put back (never a loss of well clear)."""
+    n_c = len(band.values)
+    t_each = np.full((n_c, len(near)), np.inf)
+    t_each[:, near] = band.t_lowc_each
+    ahead = np.zeros((n_c, len(near)), bool)
+    ahead[:, near] = band.crosses_ahead
+    return dataclasses.replace(band, t_lowc_each=t_each, crosses_ahead=ahead)
 
 
 def _chord_counts(own: OwnshipNow, perf: OwnshipPerformance, cfg: BandSettings) -> tuple[int, int, int]:

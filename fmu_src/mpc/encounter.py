@@ -160,6 +160,9 @@ _MIRRORED = {
 }
 
 
+_CODE = {c: int(c) for c in EncounterClass}
+
+
 @dataclass(frozen=True)
 class RulesOfTheAir:
     """Bands of the classification and thresholds of its conflict test (SI units, rad).
@@ -320,10 +323,11 @@ def geometry_class(
     rear = np.pi - rules.overtaking_sector
     seen_by_own = approach_bearing(v_own_n, v_intr_n, chi_o)
     seen_by_intr = approach_bearing(v_intr_n, v_own_n, chi_i)
-    out = np.where(seen_by_own > 0.0, EncounterClass.CONVERGING_RIGHT, EncounterClass.CONVERGING_LEFT)
-    out = np.where(np.abs(seen_by_intr) > rear, EncounterClass.OVERTAKING, out)
-    out = np.where(np.abs(seen_by_own) > rear, EncounterClass.OVERTAKEN, out)
-    return np.where(head_on, EncounterClass.HEAD_ON, out).astype(int)
+    # (Plain ints: numpy converts an IntEnum member slowly, at every call.)
+    out = np.where(seen_by_own > 0.0, _CODE[EncounterClass.CONVERGING_RIGHT], _CODE[EncounterClass.CONVERGING_LEFT])
+    out = np.where(np.abs(seen_by_intr) > rear, _CODE[EncounterClass.OVERTAKING], out)
+    out = np.where(np.abs(seen_by_own) > rear, _CODE[EncounterClass.OVERTAKEN], out)
+    return np.where(head_on, _CODE[EncounterClass.HEAD_ON], out)
 
 
 def role(encounter_class: np.ndarray | int) -> np.ndarray:

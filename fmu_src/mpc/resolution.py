@@ -12,8 +12,8 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
 3. **the rules of the air** for every intruder in conflict:
 
    * head-on: turn right (the right-hand tracks only);
-   * converging from the right, we give way: turn right and pass behind it, never crossing its
-     track ahead of it;
+   * converging from the right, we give way: pass behind it, never crossing its track ahead of it
+     (turning right when both sides would);
    * overtaking: pass on the right;
    * converging from the left, or being overtaken: we have the right of way and hold course and
      speed, until the time to loss of well clear falls to :attr:`ResolutionSettings.stand_on_time`
@@ -102,7 +102,7 @@ class ResolutionSettings:
     rules: RulesOfTheAir = RULES_OF_THE_AIR
     priority: tuple[ResolutionKind, ...] = (ResolutionKind.HEADING, ResolutionKind.VERTICAL, ResolutionKind.SPEED)
     max_track_change: float = math.radians(120.0)
-    stand_on_time: float = 20.0
+    stand_on_time: float = 10.0
     clear_hold: float = 2.0
     edge_margin: int = 1
     crossing_rate: float = 1.0
@@ -415,8 +415,11 @@ def resolve(
     t_lowc = float(t_each.min()) if conflict else math.inf
     # Classified with the mission's velocity: our own resolution must not change the class.
     v_mission = np.array([gs_m * math.cos(chi_ref), gs_m * math.sin(chi_ref), vz_m])
-    classes = geometry_class(v_mission[None, :], v_intr_n, settings.rules) if len(v_intr_n) else np.zeros(0, int)
-    roles = role(classes) if len(classes) else np.zeros(0, int)
+    if conflict:
+        classes = geometry_class(v_mission[None, :], v_intr_n, settings.rules)
+        roles = role(classes)
+    else:
+        classes = roles = np.zeros(len(v_intr_n), int)
     critical = int(np.argmin(t_each)) if conflict else -1
     enc_class = int(classes[critical]) if conflict else int(EncounterClass.NO_CONFLICT)
     own_role = int(roles[critical]) if conflict else int(OwnshipRole.NONE)
@@ -476,7 +479,10 @@ def resolve(
     if conflict and not new.active:
         if conflicting_roles == {int(OwnshipRole.STAND_ON)} and t_lowc > settings.stand_on_time:
             return answer(ResolutionKind.NONE, new, chi_ref, vz_m, gs_m, standing_on=True)
-    must_right = bool(conflicting_roles & {int(OwnshipRole.TURN_RIGHT), int(OwnshipRole.GIVE_WAY)})
+    # Head-on and overtaking: alter course to the right. Converging with the other on our right: pass
+    # behind it (right when both would, since the default side is right).
+    conflicting_classes = set(classes[in_conflict].tolist())
+    must_right = bool(conflicting_classes & {int(EncounterClass.HEAD_ON), int(EncounterClass.OVERTAKING)})
     behind_of = in_conflict & (classes == int(EncounterClass.CONVERGING_RIGHT))
     behind_ok = ~trk.crosses_ahead[:, behind_of].any(axis=1)
 

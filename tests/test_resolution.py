@@ -1,0 +1,524 @@
+"""The resolution layer (fmu_src/mpc/bands.py, fmu_src/mpc/resolution.py) against independent answers:
+the straight-line windows against the sampled definitions of well_clear.py, a band edge against a
+small-step simulation of the same manoeuvre, mirror and air-mass symmetry, the rules of the air, and
+the resolutions flown by a kinematic point-mass model written here (bank-limited, with roll-in)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from fmu_src.mpc import well_clear as wc
+from fmu_src.mpc.bands import BandSettings, compute_bands, horizontal_cpa, lowc_window, nmac_window
+from fmu_src.mpc.encounter import EncounterClass as C
+from fmu_src.mpc.encounter import OwnshipRole as R
+from fmu_src.mpc.resolution import (
+    ResolutionKind,
+    ResolutionLayer,
+    ResolutionSettings,
+    ResolutionState,
+    performance_from_limits,
+    resolve,
+)
+from fmu_src.mpc.settings import Limits
+
+V = 75.0  # m/s
+G = 9.80665
+BANK_MAX = math.radians(45.0)  # the controller's default bank limit
+ALT = 1000.0  # m
+VS_MAX = V * math.sin(0.0873)  # the controller's default climb angle, m/s
+LIMITS = Limits(speed_min=0.95 * V, speed_max=1.05 * V, bank_max=BANK_MAX, pitch_max=0.5236, climb_angle_max=0.0873)
+PERF = performance_from_limits(LIMITS, V, G)
+D = wc.DO365_WELL_CLEAR.dmod
+
+
+def _e(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([math.cos(a), math.sin(a), 0.0])
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _encounter(chi_i: float, v_i: float, t_cpa: float = 60.0, miss=(0.0, 0.0, 0.0), vz_i: float = 0.0):
+    """Ownship at (0, 0, -ALT) flying north at V; the intruder on track ``chi_i`` (deg) at ``v_i`` placed
+    so that the straight lines meet at ``t_cpa`` s, offset there by ``miss`` (north, east, down) m."""
+    p_o, v_o = np.array([0.0, 0.0, -ALT]), V * _e(0.0)
+    vi = v_i * _e(chi_i) + np.array([0.0, 0.0, vz_i])
+    p_i = p_o + (v_o - vi) * t_cpa + np.asarray(miss, float)
+    return p_o, v_o, p_i, vi
+
+
+# --- an independent kinematic point-mass model ---------------------------------------------------------
+@dataclass
+class Fleet:
+    """Aircraft of S scenarios with A aircraft each, flown together (arrays (S, A, ...))."""
+
+    p: np.ndarray  # (S, A, 3) NED, m
+    psi: np.ndarray  # (S, A) heading, rad
+    va: np.ndarray  # (S, A) airspeed, m/s
+    vz: np.ndarray  # (S, A) NED vertical speed, m/s
+    track_m: np.ndarray  # (S, A) mission ground track, rad
+    z_m: np.ndarray  # (S, A) mission NED z, m
+    avoids: np.ndarray  # (S, A) runs the resolution layer
+    wind: np.ndarray = field(default_factory=lambda: np.zeros(3))  # NED, m/s
+    phi: np.ndarray | None = None  # (S, A) bank, rad
+
+    def velocity(self) -> np.ndarray:
+        v = np.empty(self.p.shape)
+        v[..., 0] = self.va * np.cos(self.psi) + self.wind[0]
+        v[..., 1] = self.va * np.sin(self.psi) + self.wind[1]
+        v[..., 2] = self.vz
+        return v
+
+
+def heading_for_track(chi: np.ndarray, va: np.ndarray, wind: np.ndarray) -> np.ndarray:
+    """The heading whose air velocity plus the wind points along ``chi`` (the wind triangle)."""
+    cross = -wind[0] * np.sin(chi) + wind[1] * np.cos(chi)
+    return chi - np.arcsin(np.clip(cross / va, -1.0, 1.0))
+
+
+def fly(
+    fleet: Fleet,
+    t_end: float,
+    settings: ResolutionSettings | None = None,
+    dt: float = 0.1,
+    period: float = 1.0,
+    bank_max: float = BANK_MAX,
+    ref_bank: float = 0.75 * BANK_MAX,
+    roll_rate: float = math.radians(30.0),
+    record: bool = False,
+):
+    """Fly the fleet for ``t_end`` s; every ``period`` s each avoiding aircraft asks its layer for a
+    reference (the others of its scenario are its intruders) and then tracks it as the controller
+    does: a heading reference that turns at the rate of the guidance's reference turns (``ref_bank``),
+    tracked by a heading loop that banks at most ``bank_max`` with the roll rate limited; first-order
+    vertical and speed loops with limited accelerations.
+
+    Returns per pair (S, A, A): well clear lost, NMAC, seconds inside the well-clear volume; per aircraft
+    the largest track and altitude deviation from the mission and the airspeed range; and, if asked,
+    the trajectories (K, S, A, 3) and the resolutions (per step, a dict (s, a) -> Resolution).
+    """
+    S, A = fleet.psi.shape
+    fleet.phi = np.zeros((S, A)) if fleet.phi is None else fleet.phi
+    layers = {(s, a): ResolutionLayer(PERF, settings) for s in range(S) for a in range(A) if fleet.avoids[s, a]}
+    chi_ref = fleet.track_m.copy()
+    psi_ref = fleet.psi.copy()
+    psi_ref_prev = psi_ref.copy()
+    vz_ref = fleet.vz.copy()  # the intruders hold their vertical speeds
+    va_ref = fleet.va.copy()
+    va_cmd = fleet.va.copy()
+    lost = np.zeros((S, A, A), bool)
+    nmac = np.zeros((S, A, A), bool)
+    inside = np.zeros((S, A, A))
+    dev_track = np.zeros((S, A))
+    dev_alt = np.zeros((S, A))
+    va_lo, va_hi = fleet.va.copy(), fleet.va.copy()
+    done = np.zeros(S, bool)
+    clear = ~fleet.avoids.copy()  # the last answer of each layer was clear of conflict
+    traj, resolutions = [], []
+    n_steps = int(round(t_end / dt))
+    every = int(round(period / dt))
+    eye = np.eye(A, dtype=bool)[None]
+    for k in range(n_steps):
+        t = k * dt
+        v = fleet.velocity()
+        if k % every == 0:
+            step_res = {}
+            for (s, a), layer in layers.items():
+                # The mission: its track, back to its altitude at most at the climb rate, its airspeed.
+                vz_m = float(np.clip(0.1 * (fleet.z_m[s, a] - fleet.p[s, a, 2]), -VS_MAX, VS_MAX))
+                if done[s]:
+                    chi_ref[s, a], vz_ref[s, a], va_ref[s, a] = fleet.track_m[s, a], vz_m, va_cmd[s, a]
+                    continue
+                others = [b for b in range(A) if b != a]
+                chi, w = fleet.track_m[s, a], fleet.wind
+                cross, along = -w[0] * math.sin(chi) + w[1] * math.cos(chi), w[0] * math.cos(chi) + w[1] * math.sin(chi)
+                gs_m = along + math.sqrt(va_cmd[s, a] ** 2 - cross**2)
+                intr_p, intr_v = fleet.p[s, others], v[s, others]
+                res = layer.step(t, fleet.p[s, a], v[s, a], intr_p, intr_v, fleet.wind, fleet.track_m[s, a], vz_m, gs_m)
+                chi_ref[s, a], vz_ref[s, a], va_ref[s, a] = res.track_ref, res.vz_ref, res.airspeed_ref
+                clear[s, a] = res.clear_of_conflict
+                step_res[(s, a)] = res
+            resolutions.append(step_res)
+        # The heading reference moves to the heading that flies the reference track at the rate of the
+        # guidance's reference turns; the heading loop tracks it, bank-limited and roll-rate limited.
+        psi_goal = heading_for_track(chi_ref, fleet.va, fleet.wind)
+        r_ref = G * math.tan(ref_bank) / fleet.va * dt
+        psi_ref = psi_ref + np.clip(_wrap(psi_goal - psi_ref), -r_ref, r_ref)
+        r_max = G * math.tan(bank_max) / fleet.va
+        r_cmd = np.clip(0.5 * _wrap(psi_ref - fleet.psi) + (psi_ref - psi_ref_prev) / dt, -r_max, r_max)
+        psi_ref_prev = psi_ref.copy()
+        phi_cmd = np.arctan(r_cmd * fleet.va / G)
+        fleet.phi = fleet.phi + np.clip(phi_cmd - fleet.phi, -roll_rate * dt, roll_rate * dt)
+        fleet.psi = fleet.psi + G * np.tan(fleet.phi) / fleet.va * dt
+        fleet.vz = fleet.vz + np.clip(0.5 * (vz_ref - fleet.vz), -1.0, 1.0) * dt
+        fleet.va = fleet.va + np.clip(0.5 * (va_ref - fleet.va), -1.0, 1.0) * dt
+        fleet.p = fleet.p + fleet.velocity() * dt
+        v = fleet.velocity()
+        s_rel = fleet.p[:, None, :, :] - fleet.p[:, :, None, :]  # (S, A, A, 3): b relative to a
+        v_rel = v[:, None, :, :] - v[:, :, None, :]
+        viol = wc.well_clear_violation(s_rel, v_rel) & ~eye
+        lost |= viol
+        inside += viol * dt
+        nmac |= wc.NMAC.violated(s_rel) & ~eye
+        track = np.arctan2(v[..., 1], v[..., 0])
+        dev_track = np.maximum(dev_track, np.abs(_wrap(track - fleet.track_m)))
+        dev_alt = np.maximum(dev_alt, np.abs(fleet.p[..., 2] - fleet.z_m))
+        va_lo, va_hi = np.minimum(va_lo, fleet.va), np.maximum(va_hi, fleet.va)
+        if record:
+            traj.append(fleet.p.copy())
+        # A scenario is over when every pair diverges beyond DMOD and every layer is clear of conflict
+        # (the mission then holds well clear over the layer's look-ahead, longer than what is left).
+        r = np.hypot(s_rel[..., 0], s_rel[..., 1])
+        diverging = (s_rel[..., 0] * v_rel[..., 0] + s_rel[..., 1] * v_rel[..., 1]) > 0.0
+        done |= ((diverging & (r > 1.2 * D)) | eye).all(axis=(1, 2)) & clear.all(axis=1)
+    out = {
+        "lost": lost,
+        "nmac": nmac,
+        "inside": inside,
+        "dev_track": dev_track,
+        "dev_alt": dev_alt,
+        "va_range": (va_lo, va_hi),
+    }
+    if record:
+        out["traj"] = np.array(traj)
+        out["resolutions"] = resolutions
+    return out
+
+
+def _pair_fleet(p_o, v_o, p_i, v_i, wind=None, intruder_avoids=False) -> Fleet:
+    """One scenario: the ownship (index 0, avoiding) and the intruder (index 1), each on its own mission."""
+    wind = np.zeros(3) if wind is None else np.asarray(wind, float)
+    p = np.array([[p_o, p_i]], float)
+    v = np.array([[v_o, v_i]], float)
+    air = v - wind
+    return Fleet(
+        p=p,
+        psi=np.arctan2(air[..., 1], air[..., 0]),
+        va=np.hypot(air[..., 0], air[..., 1]),
+        vz=v[..., 2].copy(),
+        track_m=np.arctan2(v[..., 1], v[..., 0]),
+        z_m=p[..., 2].copy(),
+        avoids=np.array([[True, intruder_avoids]]),
+        wind=np.asarray(wind, float),
+    )
+
+
+# --- straight lines ----------------------------------------------------------------------------------
+def _random_lines(rng, n):
+    s = np.column_stack([rng.uniform(-6000, 6000, (n, 2)), rng.uniform(-250, 250, n)])
+    v = np.column_stack([rng.uniform(-150, 150, (n, 2)), rng.uniform(-10, 10, n)])
+    v[::5, 2] = 0.0  # level pairs
+    s[::7, 2] = rng.uniform(-100, 100, len(s[::7]))  # inside the altitude band
+    v[3::11, :2] = 0.0  # no relative horizontal motion
+    k = np.arange(2, n, 4)  # near collision courses: through the NMAC cylinder or close by
+    miss = np.column_stack([rng.uniform(-250, 250, (len(k), 2)), rng.uniform(-50, 50, len(k))])
+    s[k] = -v[k] * rng.uniform(5, 80, len(k))[:, None] + miss
+    return s, v
+
+
+def test_the_windows_are_the_sampled_definitions_of_well_clear_and_nmac() -> None:
+    """First and last time of loss of well clear and of NMAC on straight lines against well_clear.py
+    sampled every 5 ms (the windows are single intervals: the sampled set is checked to be one)."""
+    rng = np.random.default_rng(365)
+    s, v = _random_lines(rng, 300)
+    T, dt = 90.0, 0.005
+    t = np.arange(0.0, T + dt / 2, dt)
+    lo, hi = lowc_window(s, v, T)
+    n_lo, n_hi = nmac_window(s, v, T)
+    n_lost = n_nmac = 0
+    nm = wc.NMAC
+    for k in range(len(s)):
+        pts = s[k] + t[:, None] * v[k]
+        for (a, b), inside in (
+            ((lo[k], hi[k]), wc.well_clear_violation(pts, np.broadcast_to(v[k], pts.shape))),
+            ((n_lo[k], n_hi[k]), (wc.horizontal_range(pts) <= nm.horizontal) & (np.abs(pts[:, 2]) <= nm.vertical)),
+        ):
+            idx = np.flatnonzero(inside)
+            if idx.size:
+                assert np.all(np.diff(idx) == 1), "the violation is one interval"
+                assert a == pytest.approx(t[idx[0]], abs=dt) and b == pytest.approx(t[idx[-1]], abs=dt)
+            else:
+                assert not b - a > dt
+        n_lost += bool(lo[k] <= hi[k])
+        n_nmac += bool(n_lo[k] <= n_hi[k])
+    assert n_lost > 25 and n_nmac > 3 and n_lost < len(s) - 25  # both outcomes occur in the set
+
+
+def test_the_cpa_is_the_analytic_straight_line_solution() -> None:
+    # Head-on, 9 km apart, 300 m lateral offset: CPA after 9000 / 150 = 60 s, at 300 m.
+    t, q = horizontal_cpa(np.array([9000.0, 300.0, 0.0]), np.array([-150.0, 0.0, 0.0]))
+    assert t == pytest.approx(60.0) and np.hypot(*q) == pytest.approx(300.0)
+    # A 90 degree crossing: relative velocity (-75, -75); the closest point by hand.
+    s0, v0 = np.array([4000.0, 5000.0, 0.0]), np.array([-75.0, -75.0, 0.0])
+    t, q = horizontal_cpa(s0, v0)
+    assert t == pytest.approx((4000.0 * 75 + 5000.0 * 75) / (2 * 75.0**2))
+    assert np.hypot(*q) == pytest.approx(1000.0 / math.sqrt(2.0))
+    # Random lines against a brute-force minimum over 1 ms samples, within the duration.
+    rng = np.random.default_rng(7)
+    s, v = _random_lines(rng, 60)
+    tt = np.arange(0.0, 120.0, 0.001)
+    t_cpa, q = horizontal_cpa(s, v, 120.0)
+    for k in range(len(s)):
+        r = np.hypot(s[k, 0] + tt * v[k, 0], s[k, 1] + tt * v[k, 1])
+        assert np.hypot(*q[k]) == pytest.approx(r.min(), abs=1e-3)
+        if np.hypot(*v[k, :2]) > 0:
+            assert t_cpa[k] == pytest.approx(tt[np.argmin(r)], abs=2e-3)
+    # The well-clear module's own CPA agrees where it looks ahead (t >= 0).
+    assert np.allclose(horizontal_cpa(s, v)[0], wc.time_to_horizontal_cpa(s, v))
+
+
+# --- band edges against a small-step simulation of the same manoeuvre ------------------------------------
+def _brute_turn_loses_well_clear(p_o, v_o, p_i, v_i, wind, chi_target, perf, T=90.0, dt=0.01) -> np.ndarray:
+    """Whether turning to the ground tracks ``chi_target`` (array) loses well clear within ``T``: the
+    heading integrated in ``dt`` steps at the turn rate after the latency, the wind added; vectorised
+    over the targets, sampled at every step."""
+    chi_target = np.atleast_1d(chi_target)
+    air = v_o[:2] - wind[:2]
+    va, psi0 = math.hypot(*air), math.atan2(air[1], air[0])
+    omega = perf.g * math.tan(perf.bank) / va
+    psi_t = heading_for_track(chi_target, np.full(chi_target.shape, va), wind)
+    dpsi = _wrap(psi_t - psi0)
+    t = np.arange(1, int(round(T / dt)) + 1) * dt
+    turned = np.clip((t[None, :] - perf.latency) * omega, 0.0, np.abs(dpsi)[:, None])  # (n, K)
+    psi = psi0 + np.sign(dpsi)[:, None] * turned
+    vel = np.stack([va * np.cos(psi) + wind[0], va * np.sin(psi) + wind[1], np.full(psi.shape, v_o[2])], axis=-1)
+    pos = p_o + np.cumsum(vel * dt, axis=1)
+    rel = p_i + t[None, :, None] * v_i - pos
+    return wc.well_clear_violation(rel, v_i - vel).any(axis=1)
+
+
+@pytest.mark.parametrize("wind", [(0.0, 0.0), (0.0, 20.0), (15.0, -10.0)], ids=["calm", "cross_20", "quartering"])
+def test_a_track_band_edge_matches_a_small_step_simulation(wind) -> None:
+    w = np.array([*wind, 0.0])
+    crab = -math.asin(w[1] / V)
+    p_o, v_o = np.array([0.0, 0.0, -ALT]), np.array([w[0] + V * math.cos(crab), 0.0, 0.0])  # on track 0 at airspeed V
+    p_i, v_i = np.array([9000.0, 300.0, -ALT]), np.array([-V, 0.0, 0.0])
+    b = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF, BandSettings(n_tracks=3600), wind_n=w)
+    d = _wrap(b.track.values)
+    right = np.flatnonzero(b.track.free & (d > 0) & (d < 1.5))
+    edge = d[right].min()  # the smallest free right turn, on a 0.1 deg grid
+    # Bisect the brute-force edge to 0.01 deg.
+    lo, hi = edge - math.radians(2.0), edge + math.radians(2.0)
+    assert _brute_turn_loses_well_clear(p_o, v_o, p_i, v_i, w, lo, PERF)[0]
+    assert not _brute_turn_loses_well_clear(p_o, v_o, p_i, v_i, w, hi, PERF)[0]
+    for _ in range(8):
+        grid = np.linspace(lo, hi, 5)
+        lost = _brute_turn_loses_well_clear(p_o, v_o, p_i, v_i, w, grid, PERF)
+        k = int(np.argmin(lost))  # the first free one
+        lo, hi = grid[k - 1], grid[k]
+    # The bands' chords of 1 s lie within 0.2 deg of the exact turn (and the grid within 0.1 deg).
+    assert math.degrees(edge - hi) == pytest.approx(0.0, abs=0.25)
+
+
+def test_a_vertical_speed_band_edge_matches_a_small_step_simulation() -> None:
+    """Head-on, the intruder 150 m below: the smallest climb rate that stays well clear."""
+    p_o, v_o, p_i, v_i = _encounter(180.0, V, 60.0, (0.0, 0.0, 100.0))
+    b = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF, BandSettings(vs_step=0.05))
+    vz = b.vertical_speed.values
+    climbs = np.flatnonzero(b.vertical_speed.free & (vz < 0))
+    edge = vz[climbs].max()  # the gentlest free climb (NED: the largest negative vertical speed)
+    dt = 0.01
+    t = np.arange(1, int(90.0 / dt) + 1) * dt
+
+    def lost(vz_target: float) -> bool:
+        ramp = np.clip((t - PERF.latency) * PERF.vertical_accel, 0.0, abs(vz_target))
+        vzt = -ramp  # climbing
+        pos = p_o + np.cumsum(np.stack([np.full(t.shape, V), np.zeros(t.shape), vzt], axis=-1) * dt, axis=0)
+        vel = np.stack([np.full(t.shape, V), np.zeros(t.shape), vzt], axis=-1)
+        return bool(wc.well_clear_violation(p_i + t[:, None] * v_i - pos, v_i - vel).any())
+
+    lo, hi = edge + 0.3, edge - 0.3
+    assert lost(lo) and not lost(hi)
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if lost(mid) else (lo, mid)
+    assert edge == pytest.approx(hi, abs=0.06)
+
+
+# --- symmetry ---------------------------------------------------------------------------------------
+def test_a_mirrored_geometry_gives_mirrored_bands() -> None:
+    """East and west exchanged: the track band at +d from the reference is the band at -d, the vertical
+    and speed bands are unchanged (a wind mirrors with the rest)."""
+    rng = np.random.default_rng(11)
+    m = np.diag([1.0, -1.0, 1.0])
+    for _ in range(12):
+        p_o, v_o, p_i, v_i = _encounter(rng.uniform(-180, 180), rng.uniform(40, 110), rng.uniform(40, 80),
+                                        (*rng.uniform(-900, 900, 2), rng.uniform(-100, 100)), rng.uniform(-3, 3))
+        wind = np.array([*rng.uniform(-15, 15, 2), 0.0])
+        chi = rng.uniform(-0.5, 0.5)
+        a = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF, wind_n=wind, track_ref=chi)
+        b = compute_bands(m @ p_o, m @ v_o, (m @ p_i)[None], (m @ v_i)[None], PERF, wind_n=m @ wind, track_ref=-chi)
+        da, db = _wrap(a.track.values - chi), _wrap(b.track.values + chi)
+        n = len(da)
+        for i in range(1, n):
+            j = int(np.argmin(np.abs(_wrap(db + da[i]))))
+            if abs(abs(da[i]) - math.pi) < 1e-6:
+                continue  # the half turn has no mirror on the grid
+            assert np.isclose(db[j], -da[i])
+            assert a.track.free[i] == b.track.free[j]
+            assert a.track.t_lowc[i] == pytest.approx(b.track.t_lowc[j], rel=1e-9, abs=1e-9)
+        for x, y in ((a.vertical_speed, b.vertical_speed), (a.ground_speed, b.ground_speed)):
+            np.testing.assert_array_equal(x.free, y.free)
+            np.testing.assert_allclose(x.t_lowc, y.t_lowc, rtol=1e-9)
+
+
+def test_the_bands_in_a_wind_are_those_of_the_air_mass() -> None:
+    """In a uniform wind the relative motion is that of the air mass: the ground-track band edge maps, by
+    the wind triangle, to the heading band edge of the same encounter computed in calm air with the
+    air-relative velocities (0.1 deg grids)."""
+    w = np.array([0.0, 20.0, 0.0])
+    p_o, v_o, p_i, v_i = _encounter(180.0, V, 60.0, (0.0, 300.0, 0.0))
+    v_o = v_o + w  # both aircraft drift with the air
+    v_i = v_i + w
+    cfg = BandSettings(n_tracks=3600)
+    g = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF, cfg, wind_n=w)
+    c = compute_bands(p_o, v_o - w, p_i[None], (v_i - w)[None], PERF, cfg)
+    chi0 = math.atan2(v_o[1], v_o[0])
+    dg = _wrap(g.track.values - chi0)
+    right = g.track.free & (dg > 0) & (dg < 1.5)
+    edge_track = g.track.values[right][np.argmin(dg[right])]
+    edge_heading = heading_for_track(np.array([edge_track]), np.array([V]), w)[0]
+    dc = _wrap(c.track.values)
+    sel = c.track.free & (dc > 0) & (dc < 1.5)
+    assert math.degrees(_wrap(edge_heading - dc[sel].min())) == pytest.approx(0.0, abs=0.25)
+    # The two headings the bands start from are the same air heading.
+    assert heading_for_track(np.array([chi0]), np.array([V]), w)[0] == pytest.approx(0.0, abs=1e-12)
+
+
+# --- the rules of the air, one geometry each --------------------------------------------------------------
+def _first(p_o, v_o, p_i, v_i, **kw):
+    res, _ = resolve(0.0, p_o, v_o, p_i[None], v_i[None], PERF, ResolutionSettings(), ResolutionState(), **kw)
+    return res
+
+
+def _side(traj_own: np.ndarray, traj_intr: np.ndarray) -> float:
+    """Where the intruder passes, seen from the ownship at the closest approach: > 0 on the right."""
+    rel = traj_intr - traj_own
+    k = int(np.argmin(np.hypot(rel[:, 0], rel[:, 1])))
+    v = traj_own[k + 1] - traj_own[k - 1]
+    return float(v[0] * rel[k, 1] - v[1] * rel[k, 0])
+
+
+def test_head_on_turns_right_and_keeps_well_clear() -> None:
+    g = _encounter(180.0, V)
+    res = _first(*g)
+    assert (res.kind, res.side) == (ResolutionKind.HEADING, 1)
+    assert (res.encounter_class, res.ownship_role) == (C.HEAD_ON, R.TURN_RIGHT)
+    assert 0.0 < _wrap(res.track_ref) < math.radians(45.0)
+    assert res.conflict and not res.clear_of_conflict and res.time_to_lowc == pytest.approx(23.2, abs=0.5)
+    out = fly(_pair_fleet(*g), 100.0, record=True)
+    assert not out["lost"][0, 0, 1]
+    assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) < 0.0  # the intruder passes on our left
+
+
+def test_head_on_with_a_lateral_offset_to_the_left_still_turns_right() -> None:
+    """The intruder 300 m to our left: turning left would be shorter; the rule says right."""
+    res = _first(*_encounter(180.0, V, miss=(0.0, -300.0, 0.0)))
+    assert (res.kind, res.side, res.encounter_class) == (ResolutionKind.HEADING, 1, C.HEAD_ON)
+
+
+@pytest.mark.parametrize("chi_i, side", [(270.0, 1), (225.0, 1), (300.0, -1)])
+def test_crossing_from_the_right_gives_way_and_passes_behind(chi_i: float, side: int) -> None:
+    """On track 300 the intruder comes from 60 deg right of our nose: every right turn meets it, and
+    the way behind it is to the left."""
+    g = _encounter(chi_i, V)
+    res = _first(*g)
+    assert (res.encounter_class, res.ownship_role) == (C.CONVERGING_RIGHT, R.GIVE_WAY)
+    assert (res.kind, res.side) == (ResolutionKind.HEADING, side)
+    out = fly(_pair_fleet(*g), 100.0, record=True)
+    assert not out["lost"][0, 0, 1]
+    own, intr = out["traj"][:, 0, 0], out["traj"][:, 0, 1]
+    # Where we cross the intruder's track line, it has passed already: we cross behind it.
+    u = g[3][:2] / np.hypot(*g[3][:2])
+    lateral = (own[:, 0] - intr[0, 0]) * -u[1] + (own[:, 1] - intr[0, 1]) * u[0]
+    crossings = np.flatnonzero(np.sign(lateral[1:]) != np.sign(lateral[:-1]))
+    for k in crossings:
+        assert (own[k, :2] - intr[k, :2]) @ u < 0.0, "crossed its track ahead of it"
+
+
+def test_crossing_from_the_left_stands_on_and_acts_only_when_the_other_does_not_give_way() -> None:
+    g = _encounter(90.0, V)
+    res = _first(*g)
+    assert (res.encounter_class, res.ownship_role) == (C.CONVERGING_LEFT, R.STAND_ON)
+    assert res.conflict and res.standing_on and res.kind == ResolutionKind.NONE and res.track_ref == 0.0
+    # A non-manoeuvring intruder: we hold until the time to loss of well clear is the stand-on time.
+    out = fly(_pair_fleet(*g), 100.0, record=True)
+    answers = [r[(0, 0)] for r in out["resolutions"] if (0, 0) in r]
+    acted = [(k, r) for k, r in enumerate(answers) if r.kind != ResolutionKind.NONE]
+    k0, first = acted[0]
+    before = answers[k0 - 1]
+    assert before.standing_on and before.time_to_lowc > ResolutionSettings().stand_on_time
+    assert first.time_to_lowc <= ResolutionSettings().stand_on_time
+    assert not out["lost"][0, 0, 1]
+
+
+def test_two_cooperating_aircraft_crossing_at_90_degrees_exactly_one_gives_way() -> None:
+    """Both run the layer: the one with the other on its right turns right and passes behind; the other
+    never leaves its track."""
+    g = _encounter(90.0, V)  # the intruder comes from our left: it gives way
+    out = fly(_pair_fleet(*g, intruder_avoids=True), 110.0, record=True)
+    assert not out["lost"].any() and not out["nmac"].any()
+    assert math.degrees(out["dev_track"][0, 0]) < 0.5  # we stand on
+    assert math.degrees(out["dev_track"][0, 1]) > 10.0  # it gives way
+    kinds = [r[(0, 1)].kind for r in out["resolutions"] if (0, 1) in r]
+    assert ResolutionKind.HEADING in kinds
+    assert all(r[(0, 0)].kind == ResolutionKind.NONE for r in out["resolutions"] if (0, 0) in r)
+
+
+def test_overtaking_passes_on_the_right() -> None:
+    g = _encounter(0.0, 40.0)  # a 40 m/s aircraft ahead on our track
+    res = _first(*g)
+    assert (res.encounter_class, res.ownship_role) == (C.OVERTAKING, R.GIVE_WAY)
+    assert (res.kind, res.side) == (ResolutionKind.HEADING, 1)
+    out = fly(_pair_fleet(*g), 100.0, record=True)
+    assert not out["lost"][0, 0, 1]
+    assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) < 0.0  # it stays on our left
+
+
+@pytest.mark.parametrize("cooperative", [True, False], ids=["overtaker_gives_way", "overtaker_does_not"])
+def test_being_overtaken_stands_on_within_its_speed_band_and_never_dives(cooperative: bool) -> None:
+    """A 115 m/s aircraft 4 km behind on our track. If it gives way (it runs the layer too) it passes on
+    our right and we hold course, speed and altitude; if it does not, we act at the stand-on time, by
+    the heading, still within the speed band and without descending."""
+    g = _encounter(0.0, 115.0, t_cpa=100.0)
+    res = _first(*g)
+    assert (res.encounter_class, res.ownship_role) == (C.OVERTAKEN, R.STAND_ON)
+    assert res.conflict and res.standing_on and res.kind == ResolutionKind.NONE
+    out = fly(_pair_fleet(*g, intruder_avoids=cooperative), 160.0, record=True)
+    lo, hi = out["va_range"]
+    assert 0.95 * V - 1e-6 <= lo[0, 0] and hi[0, 0] <= 1.05 * V + 1e-6
+    z = out["traj"][:, 0, 0, 2]
+    assert z.max() - z[0] < 1.0  # never below its altitude
+    assert not out["lost"][0].any()
+    if cooperative:
+        assert math.degrees(out["dev_track"][0, 0]) < 0.5 and out["dev_alt"][0, 0] < 1.0
+        assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) > 0.0  # it passes on our right
+    else:
+        kinds = {r[(0, 0)].kind for r in out["resolutions"] if (0, 0) in r}
+        assert ResolutionKind.HEADING in kinds and ResolutionKind.SPEED not in kinds
+
+
+@pytest.mark.parametrize("vz_i", [-5.0, 5.0], ids=["climbing", "descending"])
+def test_an_intruder_climbing_or_descending_through_our_level(vz_i: float) -> None:
+    """Head-on, 300 m below (above) and climbing (descending) through our altitude at the CPA: a vertical
+    resolution that stays on our side of its path (climb above a climbing one), and well clear."""
+    g = _encounter(180.0, V, 60.0, (0.0, 0.0, 0.0), vz_i)  # co-altitude at the CPA
+    res = _first(*g)
+    assert res.kind == ResolutionKind.VERTICAL
+    assert np.sign(res.vz_ref) == np.sign(vz_i)  # NED: a climbing intruder (vz < 0) makes us climb
+    out = fly(_pair_fleet(*g), 100.0, record=True)
+    assert not out["lost"][0, 0, 1]
+
+
+def test_an_intruder_100_m_above_on_our_track_head_on() -> None:
+    """Within ZTHR vertically: a conflict; resolved (by the heading, right) and well clear."""
+    g = _encounter(180.0, V, 60.0, (0.0, 0.0, -100.0))
+    res = _first(*g)
+    assert res.conflict and (res.kind, res.side) == (ResolutionKind.HEADING, 1)
+    assert not fly(_pair_fleet(*g), 100.0)["lost"][0, 0, 1]
