@@ -92,6 +92,8 @@ def fly(
     ref_bank: float = 0.75 * BANK_MAX,
     roll_rate: float = math.radians(30.0),
     record: bool = False,
+    noise: tuple[float, float, int] | None = None,
+    memoryless: bool = False,
 ):
     """Fly the fleet for ``t_end`` s; every ``period`` s each avoiding aircraft asks its layer for a
     reference (the others of its scenario are its intruders) and then tracks it as the controller
@@ -102,7 +104,10 @@ def fly(
     Returns per pair (S, A, A): well clear lost, NMAC, seconds inside the well-clear volume; per aircraft
     the largest track and altitude deviation from the mission and the airspeed range; and, if asked,
     the trajectories (K, S, A, 3) and the resolutions (per step, a dict (s, a) -> Resolution).
+    ``noise = (sigma_p, sigma_v, seed)`` adds Gaussian errors (m, m/s, horizontal) to the intruders'
+    states the layers are told; ``memoryless`` resets every layer before each call.
     """
+    rng = None if noise is None else np.random.default_rng(noise[2])
     S, A = fleet.psi.shape
     fleet.phi = np.zeros((S, A)) if fleet.phi is None else fleet.phi
     layers = {(s, a): ResolutionLayer(PERF, settings) for s in range(S) for a in range(A) if fleet.avoids[s, a]}
@@ -140,6 +145,12 @@ def fly(
                 cross, along = -w[0] * math.sin(chi) + w[1] * math.cos(chi), w[0] * math.cos(chi) + w[1] * math.sin(chi)
                 gs_m = along + math.sqrt(va_cmd[s, a] ** 2 - cross**2)
                 intr_p, intr_v = fleet.p[s, others], v[s, others]
+                if rng is not None:
+                    horizontal = np.array([1.0, 1.0, 0.0])
+                    intr_p = intr_p + rng.normal(0.0, noise[0], intr_p.shape) * horizontal
+                    intr_v = intr_v + rng.normal(0.0, noise[1], intr_v.shape) * horizontal
+                if memoryless:
+                    layer.reset()
                 res = layer.step(t, fleet.p[s, a], v[s, a], intr_p, intr_v, fleet.wind, fleet.track_m[s, a], vz_m, gs_m)
                 chi_ref[s, a], vz_ref[s, a], va_ref[s, a] = res.track_ref, res.vz_ref, res.airspeed_ref
                 clear[s, a] = res.clear_of_conflict
@@ -522,3 +533,173 @@ def test_an_intruder_100_m_above_on_our_track_head_on() -> None:
     res = _first(*g)
     assert res.conflict and (res.kind, res.side) == (ResolutionKind.HEADING, 1)
     assert not fly(_pair_fleet(*g), 100.0)["lost"][0, 0, 1]
+
+
+# --- the random geometries ---------------------------------------------------------------------------
+def random_encounters(n: int, seed: int = 14) -> list[tuple[np.ndarray, ...]]:
+    """``n`` non-manoeuvring intruders first seen 60 s before the CPA of the straight lines: tracks all
+    round, 40 to 110 m/s, a miss of up to 700 m north and east and 100 m vertically at the CPA, and
+    three in ten climbing or descending at up to 5 m/s."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        chi, v_i = rng.uniform(-180.0, 180.0), rng.uniform(40.0, 110.0)
+        miss = np.array([*rng.uniform(-700.0, 700.0, 2), rng.uniform(-100.0, 100.0)])
+        vz = rng.uniform(-5.0, 5.0) if rng.random() < 0.3 else 0.0
+        out.append(_encounter(chi, v_i, 60.0, miss, vz))
+    return out
+
+
+def fly_encounters(geoms, settings: ResolutionSettings | None = None, period: float = 2.0, t_end: float = 100.0):
+    """Fly every encounter at once (the ownship avoiding, the intruder straight); the outputs of :func:`fly`."""
+    p = np.array([[g[0], g[2]] for g in geoms])
+    v = np.array([[g[1], g[3]] for g in geoms])
+    fleet = Fleet(
+        p=p,
+        psi=np.arctan2(v[..., 1], v[..., 0]),
+        va=np.hypot(v[..., 0], v[..., 1]),
+        vz=v[..., 2].copy(),
+        track_m=np.arctan2(v[..., 1], v[..., 0]),
+        z_m=p[..., 2].copy(),
+        avoids=np.tile([True, False], (len(geoms), 1)),
+    )
+    return fly(fleet, t_end, settings, period=period)
+
+
+def test_200_random_intruders_seen_60_s_before_cpa_are_resolved_without_entering_the_volume() -> None:
+    """Every encounter whose intruder is not already inside the well-clear volume when first seen (a
+    closure too slow for 60 s: the range is within DMOD or tau_mod within 35 s at first sight) is
+    resolved without ever entering it, flown by the point-mass model; none has an NMAC."""
+    geoms = random_encounters(200)
+    lost_at_sight = np.array([bool(wc.well_clear_violation(g[2] - g[0], g[3] - g[1])) for g in geoms])
+    out = fly_encounters(geoms)
+    lost = out["lost"][:, 0, 1]
+    assert lost_at_sight.sum() <= 25  # the rest, at least 175, can be resolved
+    assert not (lost & ~lost_at_sight).any(), f"well clear lost in {np.flatnonzero(lost & ~lost_at_sight)}"
+    assert not out["nmac"].any()
+    # The impossible ones are the slow closures: relative speeds too low to be 60 s out beyond the volume.
+    closure = np.array([np.hypot(*(g[3] - g[1])[:2]) for g in geoms])
+    assert closure[lost_at_sight].max() < closure[~lost_at_sight].mean()
+
+
+# --- hysteresis, wind, state, inputs -----------------------------------------------------------------
+def test_hysteresis_holds_the_side_over_a_noisy_sequence() -> None:
+    """Overtaken from dead astern (no side preferred by the rules), the intruder's reported position and
+    velocity noisy (30 m, 1 m/s), the resolution flown: once the layer acts the side never flips, and
+    well clear holds; the same without the layer's memory flips sides."""
+    g = _encounter(0.0, 115.0, t_cpa=100.0)
+
+    def sides(memoryless: bool) -> list[int]:
+        out = fly(_pair_fleet(*g), 120.0, period=0.5, record=True, noise=(30.0, 1.0, 5), memoryless=memoryless)
+        if not memoryless:
+            assert not out["lost"][0, 0, 1]
+        return [r[(0, 0)].side for r in out["resolutions"] if (0, 0) in r and r[(0, 0)].kind == ResolutionKind.HEADING]
+
+    held = sides(False)
+    assert len(held) > 10 and len(set(held)) == 1
+    assert len(set(sides(True))) == 2
+
+
+def test_the_state_round_trips_through_an_array_and_json() -> None:
+    import json
+
+    g = _encounter(180.0, V)
+    a, b = ResolutionLayer(PERF), ResolutionLayer(PERF)
+    for t in (0.0, 1.0):
+        a.step(t, g[0] + g[1] * t, g[1], (g[2] + g[3] * t)[None], g[3][None], track_ref=0.0)
+    b.set_state(json.loads(json.dumps(a.get_state())))
+    assert b.state == a.state and a.state.active and a.state.kind == ResolutionKind.HEADING
+    for t in (2.0, 3.0):
+        ra = a.step(t, g[0] + g[1] * t, g[1], (g[2] + g[3] * t)[None], g[3][None], track_ref=0.0)
+        rb = b.step(t, g[0] + g[1] * t, g[1], (g[2] + g[3] * t)[None], g[3][None], track_ref=0.0)
+        assert (ra.kind, ra.track_ref, ra.side) == (rb.kind, rb.track_ref, rb.side)
+    with pytest.raises(ValueError, match="needs 6"):
+        ResolutionState.from_array([0.0] * 5)
+    with pytest.raises(ValueError, match="kind = 7.0"):
+        ResolutionState.from_array([1.0, 7.0, 1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="value = nan"):
+        ResolutionState.from_array([1.0, 1.0, 1.0, math.nan, 0.0, 0.0])
+
+
+def test_bad_inputs_and_settings_are_named() -> None:
+    g = _encounter(180.0, V)
+    st = ResolutionState()
+    with pytest.raises(ValueError, match="p_intr_n has shape"):
+        resolve(0.0, g[0], g[1], np.zeros((2, 2)), np.zeros((2, 2)), PERF, ResolutionSettings(), st)
+    with pytest.raises(ValueError, match="v_own_n .* must be finite"):
+        resolve(0.0, g[0], np.array([math.nan, 0, 0]), g[2][None], g[3][None], PERF, ResolutionSettings(), st)
+    with pytest.raises(ValueError, match="1 intruders and v_intr_n 2"):
+        resolve(0.0, g[0], g[1], g[2][None], np.zeros((2, 3)), PERF, ResolutionSettings(), st)
+    with pytest.raises(ValueError, match="wind_n"):
+        resolve(0.0, g[0], g[1], g[2][None], g[3][None], PERF, ResolutionSettings(), st, wind_n=[1.0, 2.0])
+    with pytest.raises(ValueError, match="priority"):
+        ResolutionSettings(priority=(ResolutionKind.NONE,))
+    with pytest.raises(ValueError, match="look_ahead = -1"):
+        BandSettings(look_ahead=-1.0)
+    with pytest.raises(ValueError, match=r"OwnshipPerformance.bank = 1.59.* must be in \(0, pi/2\)"):
+        performance_from_limits(LIMITS, V, G, bank_fraction=1.6 / BANK_MAX)
+
+
+def test_head_on_in_a_20_m_s_crosswind_is_classified_by_the_tracks_and_turns_right() -> None:
+    """Reciprocal ground tracks, both crabbing 15.5 deg into a 20 m/s crosswind (headings 31 deg off
+    reciprocal): head-on, a right turn; the heading reference flies the track reference in the wind;
+    flown in the wind it keeps well clear and the intruder passes on our left."""
+    w = np.array([0.0, 20.0, 0.0])
+    crab = math.asin(20.0 / V)
+    gs = V * math.cos(crab)
+    p_o, v_o = np.array([0.0, 0.0, -ALT]), np.array([gs, 0.0, 0.0])
+    v_i = np.array([-gs, 0.0, 0.0])
+    p_i = p_o + (v_o - v_i) * 60.0
+    res = _first(p_o, v_o, p_i, v_i, wind_n=w)
+    assert (res.encounter_class, res.kind, res.side) == (C.HEAD_ON, ResolutionKind.HEADING, 1)
+    air = V * np.array([math.cos(res.heading_ref), math.sin(res.heading_ref)]) + w[:2]
+    assert math.atan2(air[1], air[0]) == pytest.approx(res.track_ref, abs=1e-9)
+    assert res.heading_ref == pytest.approx(float(heading_for_track(np.array([res.track_ref]), np.array([V]), w)[0]))
+    out = fly(_pair_fleet(p_o, v_o, p_i, v_i, wind=w), 100.0, record=True)
+    assert not out["lost"][0, 0, 1]
+    assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) < 0.0
+
+
+def test_recovery_when_well_clear_is_already_lost() -> None:
+    """An intruder 1 km ahead, head-on and co-altitude: every candidate loses well clear now; the one
+    chosen has no NMAC and regains well clear soonest; its regain time agrees with a small-step
+    simulation of its turn."""
+    p_o, v_o, p_i, v_i = _encounter(180.0, V, t_cpa=8.0, miss=(0.0, 400.0, 0.0))
+    res = _first(p_o, v_o, p_i, v_i)
+    assert res.recovery and res.conflict and res.time_to_lowc == 0.0
+    b = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF)
+    trk = b.track
+    i = int(np.argmin(np.abs(_wrap(trk.values - res.track_ref)))) if res.kind == ResolutionKind.HEADING else None
+    assert res.kind == ResolutionKind.HEADING and not trk.nmac[i]
+    ok = trk.feasible & ~trk.nmac & (np.abs(_wrap(trk.values)) <= ResolutionSettings().max_track_change + 1e-9)
+    assert trk.t_regain[i] == pytest.approx(trk.t_regain[ok].min())
+    # The small-step simulation of that turn: the last sampled violation.
+    dt = 0.01
+    t = np.arange(1, 9001) * dt
+    psi_t = float(trk.values[i])
+    omega = PERF.turn_rate(V)
+    psi = np.sign(psi_t) * np.clip((t - PERF.latency) * omega, 0.0, abs(psi_t))
+    vel = np.stack([V * np.cos(psi), V * np.sin(psi), np.zeros(t.shape)], axis=-1)
+    pos = p_o + np.cumsum(vel * dt, axis=0)
+    viol = wc.well_clear_violation(p_i + t[:, None] * v_i - pos, v_i - vel)
+    assert trk.t_regain[i] == pytest.approx(t[np.flatnonzero(viol)[-1]], abs=0.3)
+
+
+def test_altitude_limits_remove_the_vertical_speeds_that_cross_them() -> None:
+    g = _encounter(180.0, V, miss=(0.0, 0.0, 0.0))
+    low = performance_from_limits(LIMITS, V, G, altitude_min=ALT - 50.0)
+    b = compute_bands(g[0], g[1], g[2][None], g[3][None], low)
+    vz = b.vertical_speed.values
+    # Descending (NED positive) for the 90 s look-ahead ends below the floor unless slower than ~0.55 m/s.
+    assert not b.vertical_speed.feasible[(vz > 1.0)].any()
+    assert b.vertical_speed.feasible[(vz <= 0.0)].all()
+
+
+def test_no_intruders_no_conflict() -> None:
+    g = _encounter(180.0, V)
+    none = np.zeros((0, 3))
+    res, state = resolve(0.0, g[0], g[1], none, none, PERF, ResolutionSettings(), ResolutionState())
+    assert not res.conflict and res.clear_of_conflict and res.kind == ResolutionKind.NONE
+    assert res.encounter_class == C.NO_CONFLICT and res.ownship_role == R.NONE and res.critical_intruder == -1
+    assert res.bands.track.free[res.bands.track.feasible].all() and not state.active
+    assert all(np.isfinite(x) for x in res.outputs().values())

@@ -184,9 +184,10 @@ class Band:
         When the manoeuvre to the candidate ends (0 for no manoeuvre).
     t_lowc_each : numpy.ndarray, shape (C, I)
         :attr:`t_lowc` per intruder.
-    crosses_ahead : numpy.ndarray of bool, shape (C, I)
-        The straight line flown after the manoeuvre crosses the intruder's track ahead of it within
-        the look-ahead (the give-way aircraft must not).
+    p_leave : numpy.ndarray, shape (C, 3)
+        Where the manoeuvre ends, relative to the ownship's present position, NED, m.
+    v_after : numpy.ndarray, shape (C, 3)
+        The ground velocity flown after it, NED, m/s.
     """
 
     values: np.ndarray
@@ -196,7 +197,8 @@ class Band:
     nmac: np.ndarray | None
     t_leave: np.ndarray
     t_lowc_each: np.ndarray
-    crosses_ahead: np.ndarray
+    p_leave: np.ndarray
+    v_after: np.ndarray
 
     @property
     def free(self) -> np.ndarray:
@@ -636,9 +638,7 @@ def _widen(band: Band, near: np.ndarray) -> Band:
     n_c = len(band.values)
     t_each = np.full((n_c, len(near)), np.inf)
     t_each[:, near] = band.t_lowc_each
-    ahead = np.zeros((n_c, len(near)), bool)
-    ahead[:, near] = band.crosses_ahead
-    return dataclasses.replace(band, t_lowc_each=t_each, crosses_ahead=ahead)
+    return dataclasses.replace(band, t_lowc_each=t_each)
 
 
 def _chord_counts(own: OwnshipNow, perf: OwnshipPerformance, cfg: BandSettings) -> tuple[int, int, int]:
@@ -747,7 +747,6 @@ def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims, recovery: bool) -> l
             viol, t0, hi1, a_k, viol2, tc, hi2, win, m1, offsets, path, t_c, n_k, dims, lat, dt
         )
     # Behind the intruder at the closest point of the straight line.
-    ahead = _crosses_ahead(s2, v2, v_i, v_c, rest)
 
     out = []
     start = 0
@@ -764,19 +763,38 @@ def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims, recovery: bool) -> l
                 nmac=None if nmac is None else nmac[sl],
                 t_leave=c.t_leave,
                 t_lowc_each=first_c,
-                crosses_ahead=ahead[sl],
+                p_leave=p_c[sl],
+                v_after=c.v_after,
             )
         )
     return out
 
 
-def _crosses_ahead(s2: np.ndarray, v2: np.ndarray, v_i: np.ndarray, v_c: np.ndarray, rest: np.ndarray) -> np.ndarray:
-    """Whether each candidate's straight line crosses the intruder's track ahead of it, shape (C, I).
+def crosses_ahead(band: Band, rel_p: np.ndarray, v_intr_n: np.ndarray, look_ahead: float) -> np.ndarray:
+    """Whether each candidate's straight line, after its manoeuvre, crosses an intruder's track ahead of
+    it within the look-ahead (what the give-way aircraft of a converging pair must not do), shape (C, I).
 
     The ownship's lateral offset from the intruder's track line ``l(tau) = -s . n + (v_c . n) tau``
-    (``n`` its left normal) is zero at ``tau_x = (s . n) / (v_c . n)``; the crossing is ahead when
-    the intruder has not reached that point yet: ``(s + v tau_x) . u < 0`` with ``u`` its track.
+    (``s`` the relative position when the manoeuvre ends, ``n`` the track's left normal) is zero at
+    ``tau_x = (s . n) / (v_c . n)``; the crossing is ahead when the intruder has not reached that point
+    yet: ``(s + v tau_x) . u < 0`` with ``v`` the relative velocity and ``u`` the intruder's track.
+
+    Parameters
+    ----------
+    band : Band
+    rel_p : numpy.ndarray, shape (I, 3)
+        The intruders' positions relative to the ownship now, NED, m.
+    v_intr_n : numpy.ndarray, shape (I, 3)
+        Their ground velocities, NED, m/s.
+    look_ahead : float
+        s.
     """
+    v_i = np.asarray(v_intr_n, float).reshape(-1, 3)
+    tc = band.t_leave[:, None]
+    s2 = np.asarray(rel_p, float).reshape(-1, 3)[None] + v_i[None] * tc[:, :, None] - band.p_leave[:, None, :]
+    v_c = band.v_after
+    v2 = v_i[None] - v_c[:, None, :]
+    rest = np.maximum(look_ahead - tc, 0.0)
     vi_h = np.hypot(v_i[:, 0], v_i[:, 1])
     inv = 1.0 / np.where(vi_h > 0.0, vi_h, 1.0)
     ux, uy = v_i[:, 0] * inv, v_i[:, 1] * inv  # (I,)

@@ -42,7 +42,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from fmu_src.mpc.bands import Band, Bands, BandSettings, OwnshipNow, OwnshipPerformance, compute_bands
+from fmu_src.mpc.bands import Band, Bands, BandSettings, OwnshipNow, OwnshipPerformance, compute_bands, crosses_ahead
 from fmu_src.mpc.encounter import RULES_OF_THE_AIR, EncounterClass, OwnshipRole, RulesOfTheAir, geometry_class, role
 from fmu_src.mpc.settings import Limits
 
@@ -96,6 +96,8 @@ class ResolutionSettings:
         An intruder whose vertical speed relative to ours exceeds this and that reaches our
         altitude within the look-ahead climbs or descends through our level: vertical goes
         first, m/s.
+    recovery_hysteresis : float
+        In a recovery, another kind or side must regain well clear this much sooner to be taken, s.
     """
 
     bands: BandSettings = field(default_factory=BandSettings)
@@ -106,6 +108,7 @@ class ResolutionSettings:
     clear_hold: float = 2.0
     edge_margin: int = 1
     crossing_rate: float = 1.0
+    recovery_hysteresis: float = 5.0
 
     def __post_init__(self) -> None:
         kinds = [ResolutionKind(k) for k in self.priority]
@@ -116,7 +119,7 @@ class ResolutionSettings:
             )
         if not 0.0 < self.max_track_change <= math.pi:
             raise ValueError(f"ResolutionSettings.max_track_change = {self.max_track_change!r} rad: must be in (0, pi]")
-        for name in ("stand_on_time", "clear_hold", "crossing_rate"):
+        for name in ("stand_on_time", "clear_hold", "crossing_rate", "recovery_hysteresis"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"ResolutionSettings.{name} = {value!r}: must be finite and >= 0")
@@ -215,9 +218,9 @@ class ResolutionState:
         }
         for name, value in zip(_STATE_FIELDS, a):
             if name in allowed and value not in allowed[name]:
-                raise ValueError(f"ResolutionState.{name} = {value!r}: allowed {allowed[name]}")
+                raise ValueError(f"ResolutionState.{name} = {float(value)!r}: allowed {allowed[name]}")
             if not np.isfinite(value):
-                raise ValueError(f"ResolutionState.{name} = {value!r}: must be finite")
+                raise ValueError(f"ResolutionState.{name} = {float(value)!r}: must be finite")
         return cls(bool(a[0]), int(a[1]), int(a[2]), float(a[3]), bool(a[4]), float(a[5]))
 
 
@@ -425,7 +428,9 @@ def resolve(
     own_role = int(roles[critical]) if conflict else int(OwnshipRole.NONE)
 
     def answer(kind, new_state, chi, vz, gs, side=0, recovery=False, standing_on=False) -> tuple:
-        heading, _, _ = own.wind_triangle(np.array(chi), own.airspeed)
+        wn, we = own.wind_ne
+        ratio = min(max((we * math.cos(chi) - wn * math.sin(chi)) / max(own.airspeed, 1.0), -1.0), 1.0)
+        heading = chi - math.asin(ratio)  # the wind triangle: into the cross wind
         air = _airspeed_for(own, chi, gs)
         if kind == ResolutionKind.VERTICAL:
             alt = altitude - vz * cfg.look_ahead
@@ -484,7 +489,11 @@ def resolve(
     conflicting_classes = set(classes[in_conflict].tolist())
     must_right = bool(conflicting_classes & {int(EncounterClass.HEAD_ON), int(EncounterClass.OVERTAKING)})
     behind_of = in_conflict & (classes == int(EncounterClass.CONVERGING_RIGHT))
-    behind_ok = ~trk.crosses_ahead[:, behind_of].any(axis=1)
+    if behind_of.any():
+        ahead = crosses_ahead(trk, p_intr_n[behind_of] - p_own_n, v_intr_n[behind_of], cfg.look_ahead)
+        behind_ok = ~ahead.any(axis=1)
+    else:
+        behind_ok = True
 
     # 4. The choice.
     d_trk = _wrap(trk.values - chi_ref)
@@ -546,7 +555,8 @@ def resolve(
     # Recovery: the same bands with the end of the violations and the NMACs.
     bands = compute_bands(*args, recovery=True)
     trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
-    kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings)
+    held = (new.kind, new.sense) if state.active else (0, 0)
+    kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held)
     s = int(np.sign([d_trk, -d_vs, d_gs][kind - 1][i]))
     return _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
 
@@ -577,10 +587,14 @@ def _best_cost(delta: np.ndarray, ok: np.ndarray, sign: int) -> float:
     return float(np.abs(delta[sel]).min()) if sel.any() else math.inf
 
 
-def _recovery_choice(trk: Band, vsb: Band, gsb: Band, d_trk, d_vs, d_gs, settings) -> tuple[int, int]:
+def _recovery_choice(
+    trk: Band, vsb: Band, gsb: Band, d_trk, d_vs, d_gs, settings, held: tuple[int, int]
+) -> tuple[int, int]:
     """The candidate of any kind that regains well clear soonest, without an NMAC if one exists.
 
-    Ties go to the smaller change, measured in grid steps, and to the kind earlier in the priority.
+    Leaving the kind and sense ``held`` costs :attr:`ResolutionSettings.recovery_hysteresis` seconds
+    (noise alone must not flip the side). Ties go to the smaller change, measured in grid steps, and to
+    the kind earlier in the priority.
     """
     by_kind = {
         ResolutionKind.HEADING: (trk, d_trk, 2.0 * math.pi / settings.bands.n_tracks),
@@ -594,7 +608,10 @@ def _recovery_choice(trk: Band, vsb: Band, gsb: Band, d_trk, d_vs, d_gs, setting
         if kind == ResolutionKind.HEADING:
             ok &= np.abs(delta) <= settings.max_track_change + 1e-9
         idx = np.flatnonzero(ok)
-        keys.append(np.stack([band.nmac[idx], band.t_regain[idx], np.abs(delta[idx]) / step, np.full(idx.size, rank)]))
+        sense = np.sign(-delta[idx] if kind == ResolutionKind.VERTICAL else delta[idx])
+        switch = (int(kind) != held[0]) | (sense != held[1]) if held[0] else np.zeros(idx.size, bool)
+        t = band.t_regain[idx] + settings.recovery_hysteresis * switch
+        keys.append(np.stack([band.nmac[idx], t, np.abs(delta[idx]) / step, np.full(idx.size, rank)]))
         refs.append(np.stack([np.full(idx.size, int(kind)), idx]))
     key, ref = np.concatenate(keys, axis=1), np.concatenate(refs, axis=1)
     if key.shape[1] == 0:  # nothing feasible at all: hold the mission's track
