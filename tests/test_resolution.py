@@ -87,7 +87,7 @@ def fly(
     t_end: float,
     settings: ResolutionSettings | None = None,
     dt: float = 0.1,
-    period: float = 1.0,
+    period: float = 2.0,
     bank_max: float = BANK_MAX,
     ref_bank: float = 0.75 * BANK_MAX,
     roll_rate: float = math.radians(30.0),

@@ -43,7 +43,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -227,47 +228,52 @@ class Bands:
     ground_speed: Band
     look_ahead: float
     airspeed: float
+    _recovery: Callable[[], tuple[np.ndarray, np.ndarray]] | None = field(default=None, repr=False, compare=False)
+
+    def with_recovery(self) -> Bands:
+        """These bands with :attr:`Band.t_regain` and :attr:`Band.nmac` (computed now if they were not)."""
+        if self.track.t_regain is not None or self._recovery is None:
+            return self
+        t_regain, nmac = self._recovery()
+        out, start = [], 0
+        for b in (self.track, self.vertical_speed, self.ground_speed):
+            sl = slice(start, start + len(b.values))
+            start = sl.stop
+            out.append(dataclasses.replace(b, t_regain=t_regain[sl], nmac=nmac[sl]))
+        return Bands(*out, look_ahead=self.look_ahead, airspeed=self.airspeed)
 
 
 # --- straight lines -------------------------------------------------------------------------------
 # (Few numpy calls: at these sizes each costs microseconds and the arithmetic almost nothing, and
 # the divisions are guarded with np.where rather than np.errstate, which costs as much as a call.)
 def _quadratic_interval(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where ``a t^2 + b t + c <= 0`` for ``a >= 0``: ``(lo, hi)``, empty as ``(inf, -inf)``.
+    """Where ``a t^2 + b t + c <= 0`` for ``a >= 0``: ``(lo, hi)``; empty as ``hi = -inf``.
 
     ``a`` below :data:`_A_MIN` (no relative horizontal motion, so ``b`` vanishes with it) is a
-    constant: everywhere when ``c <= 0``.
+    constant: everywhere when ``c <= 0``. An empty interval's ``lo`` is the vertex ``-b / 2a``: every
+    use tests ``lo <= hi`` first, and the union of :func:`_windows` takes the minimum of the two
+    ``lo`` only where the tau interval, whose vertex comes ``TTHR / 2`` earlier, is not empty.
     """
     disc = b * b - 4.0 * a * c
     moving = a > _A_MIN
-    ok = moving & (disc >= 0.0)
     sq = np.sqrt(np.maximum(disc, 0.0))
     inv = 0.5 / np.where(moving, a, 1.0)
-    lo = np.where(ok, (-b - sq) * inv, np.inf)
-    hi = np.where(ok, (-b + sq) * inv, -np.inf)
+    lo = (-b - sq) * inv
+    hi = np.where(disc >= 0.0, (sq - b) * inv, -np.inf)
     if not moving.all():
         always = ~moving & (c <= 0.0)
-        lo, hi = np.where(always, -np.inf, lo), np.where(always, np.inf, hi)
+        lo, hi = np.where(always, -np.inf, lo), np.where(always, np.inf, np.where(moving, hi, -np.inf))
     return lo, hi
 
 
-def _vertical_interval(sz: np.ndarray, vz: np.ndarray, z_thr, t_coa: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where ``|sz + vz t| <= z_thr``, or the altitudes converge with ``t_coa`` or less to co-altitude.
-
-    ``z_thr`` may be a column of thresholds, shape (k, 1), giving k rows; ``t_coa`` applies to the
-    first row only.
-    """
+def _vertical_interval(sz: np.ndarray, vz: np.ndarray, z_thr: float, t_coa: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where ``|sz + vz t| <= z_thr``, or the altitudes converge with ``t_coa`` or less to co-altitude."""
     moving = np.abs(vz) > _VZ_MIN
     inv = 1.0 / np.where(moving, vz, 1.0)
     t1, t2 = (-z_thr - sz) * inv, (z_thr - sz) * inv
     lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
-    if t_coa > 0.0:  # co-altitude at -sz / vz lies inside the band; the window reaches t_coa before it
-        first = np.minimum(lo[0] if lo.ndim > sz.ndim else lo, -sz * inv - t_coa)
-        if lo.ndim > sz.ndim:
-            lo = lo.copy()
-            lo[0] = first
-        else:
-            lo = first
+    if t_coa > 0.0:  # (DO-365 sets TCOA = 0) co-altitude at -sz / vz lies inside the band
+        lo = np.minimum(lo, -sz * inv - t_coa)
     if not moving.all():
         level_in = ~moving & (np.abs(sz) <= z_thr)
         lo = np.where(moving, lo, np.where(level_in, -np.inf, np.inf))
@@ -275,8 +281,8 @@ def _vertical_interval(sz: np.ndarray, vz: np.ndarray, z_thr, t_coa: float) -> t
     return lo, hi
 
 
-def _windows(s_n: np.ndarray, v_n: np.ndarray, duration, volume: WellClearVolume, nmac: NmacVolume | None):
-    """:func:`lowc_window` and, unless ``nmac`` is None, :func:`nmac_window`, sharing the arithmetic."""
+def _windows(s_n: np.ndarray, v_n: np.ndarray, duration, volume: WellClearVolume) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`lowc_window` without its argument checks."""
     sx, sy, sz = s_n[..., 0], s_n[..., 1], s_n[..., 2]
     vx, vy, vz = v_n[..., 0], v_n[..., 1], v_n[..., 2]
     a = vx * vx + vy * vy
@@ -284,25 +290,25 @@ def _windows(s_n: np.ndarray, v_n: np.ndarray, duration, volume: WellClearVolume
     r2 = sx * sx + sy * sy
     d2 = volume.dmod * volume.dmod
     T = volume.tau_mod
-    # The quadratics stacked: inside DMOD, the modified-tau test (and inside the NMAC radius).
-    rows_b = [2.0 * sv, 2.0 * sv + T * a]
-    rows_c = [r2 - d2, r2 + T * sv - d2]
-    if nmac is not None:
-        rows_b.append(rows_b[0])
-        rows_c.append(r2 - nmac.horizontal**2)
-    lo, hi = _quadratic_interval(a, np.stack(rows_b), np.stack(rows_c))
+    # The two quadratics stacked: inside DMOD, and the modified-tau test.
+    lo, hi = _quadratic_interval(a, np.stack([2.0 * sv, 2.0 * sv + T * a]), np.stack([r2 - d2, r2 + T * sv - d2]))
     moving = a > _A_MIN
     miss2 = r2 - np.where(moving, sv * sv / np.where(moving, a, 1.0), 0.0)
     tau_ok = miss2 <= volume.hmd * volume.hmd
     lo_h = np.where(tau_ok, np.minimum(lo[0], lo[1]), lo[0])
     hi_h = np.where(tau_ok, np.maximum(hi[0], hi[1]), hi[0])
-    if nmac is None:
-        lo_z, hi_z = _vertical_interval(sz, vz, volume.z_thr, volume.t_coa)
-        return np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration)
-    lo_z, hi_z = _vertical_interval(sz, vz, np.array([[volume.z_thr], [nmac.vertical]]), volume.t_coa)
-    lo_h, hi_h = np.stack([lo_h, lo[2]]), np.stack([hi_h, hi[2]])
-    lo_w, hi_w = np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration)
-    return lo_w[0], hi_w[0], lo_w[1], hi_w[1]
+    lo_z, hi_z = _vertical_interval(sz, vz, volume.z_thr, volume.t_coa)
+    return np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration)
+
+
+def _nmac_windows(s_n: np.ndarray, v_n: np.ndarray, duration, nmac: NmacVolume) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`nmac_window` without its argument checks."""
+    sx, sy = s_n[..., 0], s_n[..., 1]
+    vx, vy = v_n[..., 0], v_n[..., 1]
+    a = vx * vx + vy * vy
+    lo_h, hi_h = _quadratic_interval(a, 2.0 * (sx * vx + sy * vy), sx * sx + sy * sy - nmac.horizontal**2)
+    lo_z, hi_z = _vertical_interval(s_n[..., 2], v_n[..., 2], nmac.vertical, 0.0)
+    return np.maximum(np.maximum(lo_h, lo_z), 0.0), np.minimum(np.minimum(hi_h, hi_z), duration)
 
 
 def lowc_window(
@@ -326,7 +332,7 @@ def lowc_window(
         First and last time of the violation (:func:`fmu_src.mpc.well_clear.well_clear_violation`
         at ``s_n + t v_n``), s; ``t_in > t_out`` when well clear holds throughout.
     """
-    return _windows(np.asarray(s_n, float), np.asarray(v_n, float), duration, volume, None)
+    return _windows(np.asarray(s_n, float), np.asarray(v_n, float), duration, volume)
 
 
 def nmac_window(
@@ -336,8 +342,7 @@ def nmac_window(
 
     Same arguments and conventions as :func:`lowc_window` (the boundary counts as inside).
     """
-    out = _windows(np.asarray(s_n, float), np.asarray(v_n, float), duration, DO365_WELL_CLEAR, nmac)
-    return out[2], out[3]
+    return _nmac_windows(np.asarray(s_n, float), np.asarray(v_n, float), duration, nmac)
 
 
 def horizontal_cpa(s_n: np.ndarray, v_n: np.ndarray, duration: np.ndarray | float = np.inf):
@@ -612,10 +617,11 @@ def compute_bands(
     rel_p = np.asarray(p_intr_n, float).reshape(-1, 3) - p_own_n
     v_i = np.asarray(v_intr_n, float).reshape(-1, 3)
     near = _within_reach(own, perf, cfg, rel_p, v_i)
-    bands = _evaluate(own, perf, cfg, float(p_own_n[2]), rel_p[near], v_i[near], dims, recovery)
+    bands, finish = _evaluate(own, perf, cfg, float(p_own_n[2]), rel_p[near], v_i[near], dims)
     if not near.all():  # the intruders out of reach lose well clear with no candidate
         bands = [_widen(b, near) for b in bands]
-    return Bands(*bands, look_ahead=cfg.look_ahead, airspeed=own.airspeed)
+    out = Bands(*bands, look_ahead=cfg.look_ahead, airspeed=own.airspeed, _recovery=finish)
+    return out.with_recovery() if recovery else out
 
 
 def _within_reach(own: OwnshipNow, perf: OwnshipPerformance, cfg: BandSettings, rel_p, v_i) -> np.ndarray:
@@ -665,12 +671,12 @@ class _Layout:
     inv_dt: tuple[np.ndarray, ...]  # per kind: 1 / the chords' durations, (2 n, 1)
     t0: np.ndarray  # (M,) start times of all chords
     offsets: np.ndarray  # (6,) first chord of each path
-    chord_dt: np.ndarray  # (M I,) the chords' durations, repeated per intruder
+    durations: np.ndarray  # (M,) the chords' durations
 
 
 @functools.lru_cache(maxsize=64)
-def _layout(n_k: tuple[int, int, int], lat: float, dt: float, n_i: int) -> _Layout:
-    """The chord layout (a cache: it changes only with the chord counts and the intruder count)."""
+def _layout(n_k: tuple[int, int, int], lat: float, dt: float) -> _Layout:
+    """The chord layout (a cache: it changes only with the chord counts)."""
     times, d, inv_dt, t0s, durations = [], [], [], [], []
     for kind, n in enumerate(n_k):
         t1 = lat + dt * np.arange(n, dtype=float)
@@ -684,16 +690,17 @@ def _layout(n_k: tuple[int, int, int], lat: float, dt: float, n_i: int) -> _Layo
     counts = np.repeat(n_k, 2)
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
     return _Layout(
-        tuple(times), tuple(d), tuple(inv_dt), np.concatenate(t0s), offsets, np.repeat(np.concatenate(durations), n_i)
+        tuple(times), tuple(d), tuple(inv_dt), np.concatenate(t0s), offsets, np.concatenate(durations)
     )
 
 
-def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims, recovery: bool) -> list[Band]:
-    """Evaluate the candidates of every kind against every intruder, in one vectorised pass."""
+def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims) -> tuple[list[Band], Callable]:
+    """Evaluate the candidates of every kind against every intruder, in one vectorised pass; and a
+    function that computes the recovery terms (the regain times and the NMACs) from the same lines."""
     T, lat, dt = cfg.look_ahead, perf.latency, cfg.piece_dt
     n_i = len(rel_p)
     n_k = _chord_counts(own, perf, cfg)
-    lay = _layout(n_k, lat, dt, n_i)
+    lay = _layout(n_k, lat, dt)
     # Per kind, one call for the chords' ends of both paths and the candidates' leaving points.
     p0s, v0s, p_leave, path = [], [], [], []
     for kind, c in enumerate(dims):
@@ -712,41 +719,32 @@ def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims, recovery: bool) -> l
     dims[1].feasible = dims[1].feasible & ((alt_end >= perf.altitude_min) | (vz <= 0.0))
     dims[1].feasible &= (alt_end <= perf.altitude_max) | (vz >= 0.0)
 
-    s1 = rel_p[None, :, :] + v_i[None, :, :] * t0[:, None, None] - P0[:, None, :]  # (M, I, 3)
-    v1 = v_i[None, :, :] - V0[:, None, :]
-    # ... and every candidate's straight line after its manoeuvre, shape (C, I).
+    # The chords of the six paths (M) and every candidate's straight line after its manoeuvre (C), as
+    # one set of straight relative lines: start time, ownship displacement and velocity, duration.
     path = np.concatenate(path)
     t_c = np.concatenate([c.t_leave for c in dims])
     p_c = np.concatenate(p_leave)
     v_c = np.concatenate([c.v_after for c in dims])
     n_c = len(t_c)
     tc = t_c[:, None]
-    s2 = rel_p[None, :, :] + v_i[None, :, :] * tc[:, :, None] - p_c[:, None, :]
-    v2 = v_i[None, :, :] - v_c[:, None, :]
-    rest = np.maximum(T - tc, 0.0)
-    m1 = n_m * n_i
-    win = _windows(
-        np.concatenate([s1.reshape(-1, 3), s2.reshape(-1, 3)]),
-        np.concatenate([v1.reshape(-1, 3), v2.reshape(-1, 3)]),
-        np.concatenate([lay.chord_dt, np.repeat(rest, n_i)]),
-        cfg.volume,
-        cfg.nmac if recovery else None,
-    )
-    lo, hi = win[0], win[1]
-    lo1, hi1 = lo[:m1].reshape(n_m, n_i), hi[:m1].reshape(n_m, n_i)
+    t_all = np.concatenate([t0, t_c])
+    s_all = rel_p[None, :, :] + v_i[None, :, :] * t_all[:, None, None] - np.concatenate([P0, p_c])[:, None, :]
+    v_all = v_i[None, :, :] - np.concatenate([V0, v_c])[:, None, :]
+    rest = np.maximum(T - t_c, 0.0)
+    durations = np.concatenate([lay.durations, rest])[:, None]
+    lo, hi = _windows(s_all, v_all, durations, cfg.volume)
+    lo1, hi1, lo2, hi2 = lo[:n_m], hi[:n_m], lo[n_m:], hi[n_m:]
     viol = lo1 <= hi1
     a_k = np.where(viol, t0[:, None] + lo1, np.inf)  # (M, I)
-    lo2, hi2 = lo[m1:].reshape(n_c, n_i), hi[m1:].reshape(n_c, n_i)
     viol2 = lo2 <= hi2
     # On the common path up to t_leave: the first violation (before t_leave if at all).
     f = np.minimum.reduceat(a_k, offsets, axis=0)[path] if n_i else np.zeros((n_c, 0))  # (C, I)
     first = np.where(f <= tc, f, np.where(viol2, tc + lo2, np.inf))
-    t_regain = nmac = None
-    if recovery:
-        t_regain, nmac = _recovery_terms(
-            viol, t0, hi1, a_k, viol2, tc, hi2, win, m1, offsets, path, t_c, n_k, dims, lat, dt
-        )
-    # Behind the intruder at the closest point of the straight line.
+
+    def finish() -> tuple[np.ndarray, np.ndarray]:
+        n_lo, n_hi = _nmac_windows(s_all, v_all, durations, cfg.nmac)
+        nmac_win = (n_lo[:n_m], n_hi[:n_m], n_lo[n_m:], n_hi[n_m:])
+        return _recovery_terms(viol, t0, hi1, a_k, viol2, tc, hi2, nmac_win, offsets, path, t_c, n_k, dims, lat, dt)
 
     out = []
     start = 0
@@ -759,15 +757,15 @@ def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims, recovery: bool) -> l
                 values=c.values,
                 feasible=c.feasible,
                 t_lowc=first_c.min(axis=1, initial=np.inf),
-                t_regain=None if t_regain is None else t_regain[sl],
-                nmac=None if nmac is None else nmac[sl],
+                t_regain=None,
+                nmac=None,
                 t_leave=c.t_leave,
                 t_lowc_each=first_c,
                 p_leave=p_c[sl],
                 v_after=c.v_after,
             )
         )
-    return out
+    return out, finish
 
 
 def crosses_ahead(band: Band, rel_p: np.ndarray, v_intr_n: np.ndarray, look_ahead: float) -> np.ndarray:
@@ -806,7 +804,7 @@ def crosses_ahead(band: Band, rel_p: np.ndarray, v_intr_n: np.ndarray, look_ahea
     return moving & (vi_h > 0.0) & (tau_x >= 0.0) & (tau_x <= rest) & (along < 0.0)
 
 
-def _recovery_terms(viol, t0, hi1, a_k, viol2, tc, hi2, win, m1, offsets, path, t_c, n_k, dims, lat, dt):
+def _recovery_terms(viol, t0, hi1, a_k, viol2, tc, hi2, nmac_win, offsets, path, t_c, n_k, dims, lat, dt):
     """The end of the last violation and any NMAC, per candidate, shapes (C,).
 
     A chord's violation ends before the next chord starts, so the end of the last one before
@@ -825,8 +823,8 @@ def _recovery_terms(viol, t0, hi1, a_k, viol2, tc, hi2, win, m1, offsets, path, 
     cum_before = np.where(ok_before, b_k[np.maximum(before, 0), np.arange(n_i)[None, :]], -np.inf)
     in_j = np.where(a_k[j] <= tc, np.minimum(b_k[j], tc), -np.inf)
     last = np.maximum(np.maximum(cum_before, in_j), np.where(viol2, tc + hi2, -np.inf))
-    n_lo, n_hi = win[2], win[3]
-    n1 = np.where(n_lo[:m1] <= n_hi[:m1], np.repeat(t0, n_i) + n_lo[:m1], np.inf).reshape(n_m, n_i)
+    n_lo1, n_hi1, n_lo2, n_hi2 = nmac_win
+    n1 = np.where(n_lo1 <= n_hi1, t0[:, None] + n_lo1, np.inf)
     nmac_path = np.minimum.reduceat(n1, offsets, axis=0)[path] if n_i else np.zeros((n_c, 0))
-    nmac = (nmac_path <= tc) | (n_lo[m1:] <= n_hi[m1:]).reshape(n_c, n_i)
+    nmac = (nmac_path <= tc) | (n_lo2 <= n_hi2)
     return np.maximum(last.max(axis=1, initial=0.0), 0.0), nmac.any(axis=1)

@@ -405,8 +405,7 @@ def resolve(
     p_own_n, v_own_n, p_intr_n, v_intr_n, wind_n = _check_inputs(p_own_n, v_own_n, p_intr_n, v_intr_n, wind_n)
     cfg = settings.bands
     own = OwnshipNow.from_velocity(v_own_n, wind_n)
-    args = (p_own_n, v_own_n, p_intr_n, v_intr_n, perf, cfg, wind_n, track_ref, vz_ref, gs_ref)
-    bands = compute_bands(*args, recovery=False)
+    bands = compute_bands(p_own_n, v_own_n, p_intr_n, v_intr_n, perf, cfg, wind_n, track_ref, vz_ref, gs_ref, False)
     trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
     chi_ref, vz_m, gs_m = float(trk.values[0]), float(vsb.values[0]), float(gsb.values[0])
     altitude = -float(p_own_n[2])
@@ -553,7 +552,7 @@ def resolve(
                 return _apply(answer, new, kind, *found, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=False)
     new.active = True
     # Recovery: the same bands with the end of the violations and the NMACs.
-    bands = compute_bands(*args, recovery=True)
+    bands = bands.with_recovery()
     trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
     held = (new.kind, new.sense) if state.active else (0, 0)
     kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held)
