@@ -415,6 +415,8 @@ class OwnshipNow:
     def wind_triangle(self, track: np.ndarray, airspeed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Heading (rad), ground speed (m/s) and whether the ``track`` (rad) can be flown at ``airspeed``."""
         wn, we = self.wind_ne
+        if wn == 0.0 and we == 0.0:  # calm air: the heading is the track
+            return track, np.full(np.shape(track), float(airspeed)), np.full(np.shape(track), airspeed > 0.0)
         c, s = np.cos(track), np.sin(track)
         ratio = (we * c - wn * s) * (1.0 / airspeed)  # the cross wind, right of the track positive
         ok = np.abs(ratio) < 1.0
@@ -475,13 +477,13 @@ def _positions(own: OwnshipNow, perf: OwnshipPerformance, kind: int, t: np.ndarr
         out[:, 1] = ve * straight + own.wind_ne[1] * tau + k * (math.cos(psi0) - np.cos(psi))
         out[:, 2] = vd * t
     elif kind == _VERTICAL:
-        lim = np.where(d > 0, perf.descent_rate_max, np.where(d < 0, -perf.climb_rate_max, vd))
+        lim = np.where(d > 0, perf.descent_rate_max, -perf.climb_rate_max)  # (d = 0 comes with t = 0)
         out[:, 0], out[:, 1] = vn * t, ve * t
         out[:, 2] = _ramp(t, lat, vd, lim, perf.vertical_accel)
     else:
         gs0 = own.ground_speed
         gs_lo, gs_hi = own.speed_limits(perf)
-        lim = np.where(d > 0, max(gs_hi, gs0), np.where(d < 0, min(gs_lo, gs0), gs0))
+        lim = np.where(d > 0, max(gs_hi, gs0), min(gs_lo, gs0))  # (d = 0 comes with t = 0)
         dist = _ramp(t, lat, gs0, lim, perf.accel)
         out[:, 0], out[:, 1], out[:, 2] = math.cos(own.track) * dist, math.sin(own.track) * dist, vd * t
     return out

@@ -17,7 +17,8 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
    * overtaking: pass on the right;
    * converging from the left, or being overtaken: we have the right of way and hold course and
      speed, until the time to loss of well clear falls to :attr:`ResolutionSettings.stand_on_time`
-     with the conflict still there (the other has not given way): then we act, to either side;
+     with the conflict still there (the other has not given way): then we act, to either side (an
+     overtaken aircraft never by descending; its speed candidates stay in the airspeed band);
 
 4. **the choice**: the kinds in :attr:`ResolutionSettings.priority` (heading, vertical, speed);
    vertical first when the critical intruder climbs or descends through our altitude; for each,
@@ -487,6 +488,7 @@ def resolve(
     # behind it (right when both would, since the default side is right).
     conflicting_classes = set(classes[in_conflict].tolist())
     must_right = bool(conflicting_classes & {int(EncounterClass.HEAD_ON), int(EncounterClass.OVERTAKING)})
+    overtaken = int(EncounterClass.OVERTAKEN) in conflicting_classes
     behind_of = in_conflict & (classes == int(EncounterClass.CONVERGING_RIGHT))
     if behind_of.any():
         ahead = crosses_ahead(trk, p_intr_n[behind_of] - p_own_n, v_intr_n[behind_of], cfg.look_ahead)
@@ -514,9 +516,12 @@ def resolve(
             senses = [1] if (rules_apply and must_right) else [1, -1]
             default = 1  # right, as the rules of the air do when in doubt
         elif kind == ResolutionKind.VERTICAL:
-            delta, ok, senses, default = -d_vs, vsb.free, [1, -1], away  # climbing is a negative NED speed
+            delta, ok, default = -d_vs, vsb.free, away  # climbing is a negative NED speed
+            senses = [1] if (rules_apply and overtaken) else [1, -1]  # overtaken: never dive out of its way
         else:
             delta, ok, senses, default = d_gs, gsb.free, [1, -1], -1  # slower first: it passes behind
+        if not ok.any():
+            return None
         held = new.sense if (new.active and new.kind == kind) else 0
         if held_only:
             senses = [held]
