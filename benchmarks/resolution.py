@@ -52,8 +52,8 @@ def _intruders(rng: np.random.Generator, n: int, far: bool) -> tuple[np.ndarray,
 
 
 def timing_table(calls: int) -> None:
-    print("| intruders | tracks | geometry | bands median (ms) | bands p90 (ms) | resolve median (ms) | resolve p90 (ms) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| intruders | tracks | geometry | bands median / p90 (ms) | resolve median / p90 (ms) |")
+    print("|---|---|---|---|---|")
     for n_tracks in (180, 360):
         settings = ResolutionSettings(bands=BandSettings(n_tracks=n_tracks))
         for n in (0, 1, 2, 4, 8):
@@ -74,8 +74,8 @@ def timing_table(calls: int) -> None:
                 tb_ms, tr_ms = 1e3 * np.array(tb), 1e3 * np.array(tres)
                 where = "none" if n == 0 else ("100 km away" if far else "collision courses, 60 s")
                 print(
-                    f"| {n} | {n_tracks} | {where} | {np.median(tb_ms):.3f} | {np.percentile(tb_ms, 90):.3f} "
-                    f"| {np.median(tr_ms):.3f} | {np.percentile(tr_ms, 90):.3f} |"
+                    f"| {n} | {n_tracks} | {where} | {np.median(tb_ms):.3f} / {np.percentile(tb_ms, 90):.3f} "
+                    f"| {np.median(tr_ms):.3f} / {np.percentile(tr_ms, 90):.3f} |"
                 )
 
 

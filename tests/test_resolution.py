@@ -359,8 +359,13 @@ def test_a_mirrored_geometry_gives_mirrored_bands() -> None:
     rng = np.random.default_rng(11)
     m = np.diag([1.0, -1.0, 1.0])
     for _ in range(12):
-        p_o, v_o, p_i, v_i = _encounter(rng.uniform(-180, 180), rng.uniform(40, 110), rng.uniform(40, 80),
-                                        (*rng.uniform(-900, 900, 2), rng.uniform(-100, 100)), rng.uniform(-3, 3))
+        p_o, v_o, p_i, v_i = _encounter(
+            rng.uniform(-180, 180),
+            rng.uniform(40, 110),
+            rng.uniform(40, 80),
+            (*rng.uniform(-900, 900, 2), rng.uniform(-100, 100)),
+            rng.uniform(-3, 3),
+        )
         wind = np.array([*rng.uniform(-15, 15, 2), 0.0])
         chi = rng.uniform(-0.5, 0.5)
         a = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF, wind_n=wind, track_ref=chi)

@@ -201,10 +201,10 @@ class Band:
     p_leave: np.ndarray
     v_after: np.ndarray
 
-    @property
+    @functools.cached_property
     def free(self) -> np.ndarray:
         """Feasible and well clear of every intruder over the look-ahead, shape (C,)."""
-        return self.feasible & ~np.isfinite(self.t_lowc)
+        return self.feasible & (self.t_lowc == np.inf)
 
 
 @dataclass(frozen=True)
@@ -691,9 +691,7 @@ def _layout(n_k: tuple[int, int, int], lat: float, dt: float) -> _Layout:
         durations += [t1 - t0, t1 - t0]
     counts = np.repeat(n_k, 2)
     offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    return _Layout(
-        tuple(times), tuple(d), tuple(inv_dt), np.concatenate(t0s), offsets, np.concatenate(durations)
-    )
+    return _Layout(tuple(times), tuple(d), tuple(inv_dt), np.concatenate(t0s), offsets, np.concatenate(durations))
 
 
 def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims) -> tuple[list[Band], Callable]:

@@ -316,13 +316,16 @@ def geometry_class(
     -------
     numpy.ndarray of int, shape (...)
     """
-    v_own_n, v_intr_n = np.broadcast_arrays(np.asarray(v_own_n, float), np.asarray(v_intr_n, float))
+    v_own_n, v_intr_n = np.asarray(v_own_n, float), np.asarray(v_intr_n, float)
     chi_o = track(v_own_n) if course_own is None else np.asarray(course_own, float)
     chi_i = track(v_intr_n) if course_intr is None else np.asarray(course_intr, float)
     head_on = np.abs(wrap_angle(chi_i - chi_o - np.pi)) <= rules.head_on_band
     rear = np.pi - rules.overtaking_sector
-    seen_by_own = approach_bearing(v_own_n, v_intr_n, chi_o)
-    seen_by_intr = approach_bearing(v_intr_n, v_own_n, chi_i)
+    # The two approach bearings (approach_bearing), from one relative velocity u = v_own - v_intr.
+    u = v_own_n[..., :2] - v_intr_n[..., :2]
+    phi = np.arctan2(u[..., 1], u[..., 0])
+    seen_by_own = wrap_angle(phi - chi_o)
+    seen_by_intr = wrap_angle(phi + np.pi - chi_i)
     # (Plain ints: numpy converts an IntEnum member slowly, at every call.)
     out = np.where(seen_by_own > 0.0, _CODE[EncounterClass.CONVERGING_RIGHT], _CODE[EncounterClass.CONVERGING_LEFT])
     out = np.where(np.abs(seen_by_intr) > rear, _CODE[EncounterClass.OVERTAKING], out)

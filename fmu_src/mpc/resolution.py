@@ -549,8 +549,14 @@ def resolve(
             return _apply(answer, new, new.kind, *found, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=False)
     if not conflict:  # the mission's trajectory is free (the clear hold runs): fly it
         return answer(ResolutionKind.NONE, new, chi_ref, vz_m, gs_m)
+    relaxed = {
+        int(ResolutionKind.HEADING): must_right or bool(behind_of.any()),
+        int(ResolutionKind.VERTICAL): overtaken,
+    }
     for rules_apply in (True, False):
         for kind in order:
+            if not rules_apply and not relaxed.get(kind, False):
+                continue  # the rules did not restrict this kind: nothing new without them
             found = try_kind(kind, rules_apply)
             if found is not None:
                 new.active = True
