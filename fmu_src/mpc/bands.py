@@ -57,9 +57,6 @@ _A_MIN = 1e-12
 #: Vertical speeds below this are taken as zero, m/s.
 _VZ_MIN = 1e-9
 
-# Paths in the order of the stacked arrays: right and left turns, climbs and descents, faster and slower.
-PATH_RIGHT, PATH_LEFT, PATH_CLIMB, PATH_DESCEND, PATH_FASTER, PATH_SLOWER = range(6)
-
 
 @dataclass(frozen=True)
 class OwnshipPerformance:
@@ -442,7 +439,8 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
-#: The kinds of manoeuvre, and the directions of their two paths (PATH_* = 2 kind + which).
+#: The kinds of manoeuvre, and the directions of their two paths; the six paths are numbered
+#: ``2 kind + which``: right and left turns, climbs and descents, faster and slower.
 _TURN, _VERTICAL, _SPEED = 0, 1, 2
 _DIRECTIONS = ((1.0, -1.0), (-1.0, 1.0), (1.0, -1.0))
 

@@ -8,7 +8,9 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
    (the reference the guidance asks for);
 2. **conflict**: the mission's trajectory (index 0 of the three bands) loses well clear within the
    look-ahead; the intruder that loses it first is the critical one, and its encounter class and
-   the ownship's role (:mod:`fmu_src.mpc.encounter`, from the ground tracks) are the summary;
+   the ownship's role (:func:`fmu_src.mpc.encounter.geometry_class`, from the ground tracks, the
+   ownship's taken from the mission so that its own resolution does not change the class) are the
+   summary;
 3. **the rules of the air** for every intruder in conflict:
 
    * head-on: turn right (the right-hand tracks only);
@@ -27,10 +29,12 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
    A heading change beyond :attr:`ResolutionSettings.max_track_change` counts as saturated. If the
    rules leave nothing, the rules yield (any side); if nothing at all is free (well clear is lost, or
    cannot be kept), the **recovery** candidate: the one, without an NMAC, that regains well clear
-   soonest;
-5. **hysteresis** (:class:`ResolutionState`): once a kind and a side (or vertical sense) are chosen,
-   they are kept while they still have a free candidate; "clear of conflict" is declared only after
-   the mission's trajectory has been free for :attr:`ResolutionSettings.clear_hold`.
+   soonest (another kind or side must be :attr:`ResolutionSettings.recovery_hysteresis` sooner);
+5. **hysteresis** (:class:`ResolutionState`): the kind, the side or sense and the reference being
+   flown are kept while that reference is still free (no chasing the band edge back toward the
+   mission), then the other candidates of that kind and side first; "clear of conflict" is declared
+   only after the mission's trajectory, with the edge margin around it, has been free for
+   :attr:`ResolutionSettings.clear_hold`.
 
 See ``docs/daa.md`` for the reasons behind each number.
 """
