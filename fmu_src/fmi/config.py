@@ -24,6 +24,7 @@ from fmu_src.mpc.settings import (
     AvoidanceSettings,
     ConfigError,
     ControllerConfig,
+    DaaSettings,
     Limits,
     Mission,
     MpcSettings,
@@ -40,6 +41,7 @@ _PARAMETER_NAMES: dict[type, dict[str, str]] = {
     Weights: {f: f"w_{f}" for f in ("altitude", "speed", "sideslip", "heave", "attitude", "heading", "rate", "input")}
     | {"avoid_slack": "w_avoid_slack"},
     AvoidanceSettings: {"enabled": "avoidance_enabled"},
+    DaaSettings: {f: f"daa_{f}" for f in ("enabled", "dmod", "hmd", "tau_mod", "z_thr", "look_ahead")},
 }
 #: Python type of a settings field, by its annotation.
 _CASTS = {"float": float, "int": int, "bool": bool}
@@ -133,6 +135,7 @@ def controller_config(values: Mapping[str, object]) -> ControllerConfig:
         weights=_settings(Weights, v),
         limits=limits,
         avoidance=_settings(AvoidanceSettings, v),
+        daa=_settings(DaaSettings, v),
         mission=Mission(
             waypoints_ned=waypoints,
             speed_cmd=speed_cmd,

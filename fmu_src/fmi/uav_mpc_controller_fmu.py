@@ -108,6 +108,11 @@ _RESULT_FIELDS = {
     "min_predicted_separation": "min_predicted_separation",
     "critical_slot": "critical_slot",
     "avoidance_active": "avoidance_active",
+    "daa_conflict": "daa_conflict",
+    "daa_time_to_lowc": "daa_time_to_lowc",
+    "daa_kind": "daa_kind",
+    "encounter_class": "encounter_class",
+    "ownship_role": "ownship_role",
 }
 #: Plan-point outputs ``planJJ_n_A`` -> (point index, axis index) into ``plan_points``.
 _PLAN_FIELDS = {f"plan{j:02d}_n_{a}": (j, i) for j in range(PLAN_POINTS) for i, a in enumerate("xyz")}

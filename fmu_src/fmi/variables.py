@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
+from fmu_src.mpc.encounter import EncounterClass, OwnshipRole
+from fmu_src.mpc.resolution import ResolutionKind
 from fmu_src.mpc.settings import MAX_WAYPOINTS, PLAN_POINTS, WIND_MAX
 from fmu_src.mpc.slots import COLUMN_RANGES, MAX_OBSTACLES, OBSTACLE_KINDS, SLOT_COLUMNS
 from fmu_src.mpc.status import Status
@@ -452,6 +454,37 @@ CONTROLLER_TUNING: list[FmuVar] = [
         min=0.0,
         max=1.0,
     ),
+    FmuVar(
+        "daa_enabled",
+        "parameter",
+        "fixed",
+        "",
+        "1: remain well clear of moving traffic (the resolution layer above the MPC), 0: the keep-out only",
+        1,
+        "Integer",
+        0,
+        1,
+    ),
+    FmuVar(
+        "daa_dmod", "parameter", "fixed", "m", "well clear: horizontal distance threshold DMOD (DO-365)", 1219.2,
+        min=0.0, max=1e5,
+    ),
+    FmuVar(
+        "daa_hmd", "parameter", "fixed", "m", "well clear: horizontal miss distance threshold HMD* (DO-365)", 1219.2,
+        min=0.0, max=1e5,
+    ),
+    FmuVar(
+        "daa_tau_mod", "parameter", "fixed", "s", "well clear: modified tau threshold (DO-365)", 35.0,
+        min=0.0, max=600.0,
+    ),
+    FmuVar(
+        "daa_z_thr", "parameter", "fixed", "m", "well clear: vertical threshold ZTHR (DO-365)", 137.16,
+        min=0.0, max=1e4,
+    ),
+    FmuVar(
+        "daa_look_ahead", "parameter", "fixed", "s", "horizon of the conflict test and the manoeuvre bands", 90.0,
+        min=1.0, max=600.0,
+    ),
 ]
 
 MISSION: list[FmuVar] = [
@@ -570,6 +603,29 @@ CONTROLLER_OUTPUTS: list[FmuVar] = _input_vars("output", "discrete") + [
         MAX_OBSTACLES - 1,
     ),
     FmuVar("avoidance_active", "output", "discrete", "", "a keep-out constraint shapes the plan", False, "Boolean"),
+    FmuVar(
+        "daa_conflict", "output", "discrete", "", "the mission's path loses well clear within the look-ahead",
+        False, "Boolean",
+    ),
+    FmuVar(
+        "daa_time_to_lowc", "output", "discrete", "s",
+        "time to the loss of well clear on the mission's path (the look-ahead if none)", 0.0, min=0.0,
+    ),
+    FmuVar(
+        "daa_kind", "output", "discrete", "",
+        "resolution flown: " + "; ".join(f"{k.value}: {k.name.lower()}" for k in ResolutionKind),
+        0, "Integer", min(ResolutionKind), max(ResolutionKind),
+    ),
+    FmuVar(
+        "encounter_class", "output", "discrete", "",
+        "the critical intruder's geometry: " + "; ".join(f"{k.value}: {k.name.lower()}" for k in EncounterClass),
+        0, "Integer", min(EncounterClass), max(EncounterClass),
+    ),
+    FmuVar(
+        "ownship_role", "output", "discrete", "",
+        "our role under the rules of the air: " + "; ".join(f"{k.value}: {k.name.lower()}" for k in OwnshipRole),
+        0, "Integer", min(OwnshipRole), max(OwnshipRole),
+    ),
 ]
 for _j in range(PLAN_POINTS):
     CONTROLLER_OUTPUTS += [

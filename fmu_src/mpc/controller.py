@@ -10,9 +10,12 @@ One sample (:meth:`MpcController.step`), stage by stage:
 2. **disturbance estimator** (:mod:`.estimator`): the one-step prediction error moves the
    input-equivalent disturbance of the offset-free MPC;
 3. **guidance** (:mod:`.guidance`): waypoint switching, line-of-sight heading and altitude
-   target, and the references over the prediction grid (:mod:`.grid`: first step ``Ts``, then
-   geometrically longer steps up to the look-ahead);
+   target;
 4. **obstacles** (:class:`.avoidance.KeepoutStage`): the obstacle slots, predicted over the grid;
+   **remain well clear** (:class:`.daa.DaaStage`): the moving traffic among them to the
+   resolution layer (:mod:`.resolution`), whose manoeuvre, while one is flown, replaces the
+   guidance's heading, altitude or speed command; then the references over the prediction grid
+   (:mod:`.grid`: first step ``Ts``, then geometrically longer steps up to the look-ahead);
 5. **prediction model** (:mod:`.prediction`): SDC matrices (or the neural network) at every
    node, along the shifted plan (``prediction_mode = 1``, LTV) or at the current state (0,
    the paper's frozen prediction), and their zero-order hold;
@@ -39,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fmu_src.mpc.avoidance import Encounter, KeepoutStage
+from fmu_src.mpc.daa import DaaStage
 from fmu_src.mpc.estimator import DisturbanceEstimator
 from fmu_src.mpc.fallback import FallbackPolicy
 from fmu_src.mpc.gate import GATE_HOLD_TIME, MeasurementGate, measurement_problem
@@ -97,6 +101,12 @@ class StepResult:
         A keep-out constraint is binding (within 1 m) or violated in the plan.
     protected : tuple of str
         The protections that changed the command (:class:`fmu_src.mpc.protection.EnvelopeProtection`).
+    daa_conflict : bool
+        The mission's path loses well clear within the look-ahead (:class:`fmu_src.mpc.daa.DaaStage`).
+    daa_time_to_lowc : float
+        When, s (capped at the look-ahead).
+    daa_kind, encounter_class, ownship_role : int
+        The resolution flown, the critical intruder's class and our role (:mod:`fmu_src.mpc.resolution`).
     """
 
     u: np.ndarray
@@ -118,6 +128,11 @@ class StepResult:
     critical_slot: int = -1
     avoidance_active: bool = False
     protected: tuple[str, ...] = ()
+    daa_conflict: bool = False
+    daa_time_to_lowc: float = 0.0
+    daa_kind: int = 0
+    encounter_class: int = 0
+    ownship_role: int = 0
 
 
 @dataclass
@@ -168,6 +183,7 @@ class MpcController:
         self.u_trim = self.model.trim(self.speed_cmd)
         self.estimator = DisturbanceEstimator(p, self.Ts, c.mpc.disturbance_gain, self.u_scale)
         self.keepout = KeepoutStage(c.avoidance, self.tau, self.kernels)
+        self.daa = DaaStage(c.daa, c.limits, self.speed_cmd, c.mission.speed_mode == SPEED_AIR, p.g)
         self.plan = PlanMemory(self.grid)
         self.fallback = FallbackPolicy(
             p, self.plan, self.u0, self.u_scale, self.u_trim, self.speed_cmd, c.mission.speed_mode
@@ -331,6 +347,7 @@ class MpcController:
         self.estimator.reset()
         self._gate.reset()
         self.guidance = None
+        self.daa.reset()
         self.qp.reset_warm_start()
 
     def trim_output(self) -> StepResult:
@@ -344,6 +361,7 @@ class MpcController:
             **self.estimator.get_state(),
             "gate": self._gate.get_state(),
             "guidance": None if self.guidance is None else self.guidance.get_state(),
+            "daa": self.daa.get_state(),
             "qp": self.qp.get_memory(),
         }
 
@@ -357,6 +375,7 @@ class MpcController:
         else:
             self.guidance = WaypointGuidance(self.waypoints, self.guid_cfg, np.zeros(3), 0.0, self.fly_over)
             self.guidance.set_state(s["guidance"])
+        self.daa.set_state(s["daa"])
         self.qp.set_memory(s["qp"])
 
     # --- the sample ---------------------------------------------------------------------------
@@ -394,14 +413,19 @@ class MpcController:
         R_nb = rotation_nb(*x[EUL])
         v_n = R_nb @ x[VEL]
         psi_cmd, z_target, xtrack = g.commands(x[POS], v_n, float(x[I_PSI]))
-        # The path ahead at the ground speed of the wind triangle (airspeed mode), else the measured one.
-        ahead = g.path_ahead(x[POS], v_n, self.tau, wind if self.speed_mode == SPEED_AIR else None)
+        enc = self.keepout.observe(obstacles, x[POS])
+        enc.messages.extend(wind_msgs)
+        daa = self.daa.step(float(t), v_n, float(x[I_PSI]), psi_cmd, z_target, float(x[I_ZD]), enc.obstacles, wind)
+        enc.messages.extend(daa.messages)
+        # The path ahead at the ground speed of the wind triangle (airspeed mode), else the measured
+        # one; a heading resolution flies straight.
+        ahead = None
+        if not daa.straight:
+            ahead = g.path_ahead(x[POS], v_n, self.tau, wind if self.speed_mode == SPEED_AIR else None)
         # Everything in the QP is relative to the current position (well-scaled numbers).
         x0 = x.copy()
         x0[POS] = 0.0
-        ref, u_ref = self._references(x0, psi_cmd, z_target - x[I_ZD], wind, ahead)
-        enc = self.keepout.observe(obstacles, x[POS])
-        enc.messages.extend(wind_msgs)
+        ref, u_ref = self._references(x0, daa.psi_cmd, daa.z_target - x[I_ZD], wind, ahead, daa.speed)
         sol = self._solve(x, x0, R_nb, ref, u_ref, enc, wind)
         out = StepResult(
             u=np.zeros(N_U),
@@ -410,9 +434,14 @@ class MpcController:
             wp_index=g.index,
             mission_complete=g.complete,
             cross_track_error=xtrack,
-            heading_ref=float(wrap_angle(psi_cmd)),
-            altitude_ref=-z_target,
+            heading_ref=float(wrap_angle(daa.psi_cmd)),
+            altitude_ref=-daa.z_target,
             messages=enc.messages,
+            daa_conflict=daa.conflict,
+            daa_time_to_lowc=daa.time_to_lowc,
+            daa_kind=daa.kind,
+            encounter_class=daa.encounter_class,
+            ownship_role=daa.ownship_role,
         )
         bad_plan = self._plan_problem(sol)
         if sol.qp.ok and bad_plan is None:
@@ -457,17 +486,19 @@ class MpcController:
         dz_target: float,
         wind_n: np.ndarray | None = None,
         ahead: PathAhead | None = None,
+        speed: float | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Stage 3: state references (N, 12) at nodes 1..N and scaled input references (N, 6).
+        """Stage 4: state references (N, 12) at nodes 1..N and scaled input references (N, 6).
 
         ``x0`` is the measured state with zero position, ``dz_target`` the altitude target's
-        NED z relative to the aircraft, m; ``ahead`` the path the heading references follow.
+        NED z relative to the aircraft, m; ``ahead`` the path the heading references follow;
+        ``speed`` a speed reference other than the command (a speed resolution), m/s.
         In airspeed mode with a wind, the body-frame ground
         velocity references are the commanded air velocity ``[V, 0, 0]`` plus the wind at the
         reference attitude (no sideslip through the air: the aircraft crabs), and the soft
         speed bounds move with the wind's body-x component so that they bound the airspeed.
         """
-        ref = self.guidance.references(x0, psi_cmd, dz_target, self.tau, ahead)
+        ref = self.guidance.references(x0, psi_cmd, dz_target, self.tau, ahead, speed)
         if self.speed_mode == SPEED_AIR:
             wind_b = None if wind_n is None else body_wind(ref[:, EUL], wind_n)
             self._set_speed_bounds(wind_b)

@@ -536,7 +536,13 @@ class WaypointGuidance:
         return PathAhead((chi - chi0) + (crab - crab0), k * v_g)
 
     def references(
-        self, x0: np.ndarray, psi_cmd: float, z_target: float, tau: np.ndarray, ahead: PathAhead | None = None
+        self,
+        x0: np.ndarray,
+        psi_cmd: float,
+        z_target: float,
+        tau: np.ndarray,
+        ahead: PathAhead | None = None,
+        speed: float | None = None,
     ) -> np.ndarray:
         """State references at the prediction nodes.
 
@@ -552,6 +558,8 @@ class WaypointGuidance:
             Node times after now, s.
         ahead : PathAhead, optional
             The path ahead (:meth:`path_ahead`); None holds the command's heading (a straight path).
+        speed : float, optional
+            Body-x speed reference, m/s; default the command ``cfg.speed_cmd``.
 
         Returns
         -------
@@ -560,7 +568,7 @@ class WaypointGuidance:
             ``x0``; the horizontal position entries are zero (not tracked).
         """
         c = self.cfg
-        V = c.speed_cmd
+        V = c.speed_cmd if speed is None else float(speed)
         delta = np.array([float(wrap_angle(psi_cmd - float(x0[I_PSI]))), z_target - float(x0[I_ZD])])
         (dpsi, dz), (psi_dot, z_dot) = rate_limited_response(delta, tau, *self._resp)
         if ahead is not None:

@@ -245,6 +245,33 @@ class Mission:
 
 
 @dataclass(frozen=True)
+class DaaSettings:
+    """Remain well clear: the resolution layer above the MPC (:mod:`fmu_src.mpc.daa`).
+
+    Attributes
+    ----------
+    enabled : bool
+        Resolve conflicts with moving traffic before the keep-out is needed (False: the keep-out
+        alone, collision avoidance).
+    dmod, hmd : float
+        The well-clear volume's horizontal distance threshold and horizontal miss distance, m.
+    tau_mod : float
+        Its modified tau threshold, s.
+    z_thr : float
+        Its vertical threshold, m.
+    look_ahead : float
+        Horizon of the conflict test and the bands, s.
+    """
+
+    enabled: bool = True
+    dmod: float = 1219.2
+    hmd: float = 1219.2
+    tau_mod: float = 35.0
+    z_thr: float = 137.16
+    look_ahead: float = 90.0
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """Everything :class:`fmu_src.mpc.controller.MpcController` is configured with.
 
@@ -257,6 +284,7 @@ class ControllerConfig:
     limits : Limits
     avoidance : AvoidanceSettings
     mission : Mission
+    daa : DaaSettings
     """
 
     airframe: AirframeParams
@@ -265,3 +293,4 @@ class ControllerConfig:
     limits: Limits
     avoidance: AvoidanceSettings
     mission: Mission
+    daa: DaaSettings = DaaSettings()
