@@ -30,7 +30,17 @@ G = 9.80665
 BANK_MAX = math.radians(45.0)  # the controller's default bank limit
 ALT = 1000.0  # m
 VS_MAX = V * math.sin(0.0873)  # the controller's default climb angle, m/s
-LIMITS = Limits(speed_min=0.95 * V, speed_max=1.05 * V, bank_max=BANK_MAX, pitch_max=0.5236, climb_angle_max=0.0873)
+LIMITS = Limits(
+    speed_min=0.95 * V,
+    speed_max=1.05 * V,
+    bank_max=BANK_MAX,
+    pitch_max=0.5236,
+    climb_angle_max=0.0873,
+    stall_speed=30.0,
+    stall_margin=1.3,
+    vs_climb_max=10.0,
+    vs_descent_max=10.0,
+)
 PERF = performance_from_limits(LIMITS, V, G)
 D = wc.DO365_WELL_CLEAR.dmod
 

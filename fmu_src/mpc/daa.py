@@ -12,6 +12,11 @@ Traffic is every sphere slot moving faster than :data:`TRAFFIC_SPEED_MIN` (aircr
 intruders; a static balloon or a tower is an obstacle, kept out of but not "well clear" of).
 A data problem in the layer (it raises ``ValueError`` on a non-finite input) never raises here:
 the mission's commands are flown and a message says why.
+
+The reported class and role (the FMU outputs ``encounter_class``, ``ownship_role``) are those of
+the first sample of a conflict, held until it ends: the layer classifies with the mission's
+velocity, and the guidance's line of sight back to the leg turns while the aircraft resolves, which
+would otherwise relabel a head-on as converging halfway through the manoeuvre.
 """
 
 from __future__ import annotations
@@ -107,6 +112,7 @@ class DaaStage:
             performance_from_limits(limits, speed_cmd, g),
             ResolutionSettings(bands=BandSettings(look_ahead=settings.look_ahead, volume=volume)),
         )
+        self._held: tuple[int, int] | None = None  # (class, role) of the conflict in progress
 
     def step(
         self,
@@ -162,7 +168,12 @@ class DaaStage:
         out.conflict = res.conflict
         out.time_to_lowc = min(res.time_to_lowc, self.look_ahead)
         out.kind = int(res.kind)
-        out.encounter_class, out.ownship_role = int(res.encounter_class), int(res.ownship_role)
+        if not res.conflict:
+            self._held = None
+        elif self._held is None:
+            self._held = (int(res.encounter_class), int(res.ownship_role))
+        if self._held is not None:
+            out.encounter_class, out.ownship_role = self._held
         if res.kind == ResolutionKind.HEADING:
             out.psi_cmd, out.straight = res.heading_ref, True
         elif res.kind == ResolutionKind.VERTICAL:
@@ -171,14 +182,17 @@ class DaaStage:
             out.speed = res.airspeed_ref if self.speed_air else res.gs_ref
         return out
 
-    def get_state(self) -> list[float]:
-        """Hidden state (the resolution's hysteresis), JSON-serialisable."""
-        return self.layer.get_state()
+    def get_state(self) -> dict:
+        """Hidden state (the resolution's hysteresis, the held class and role), JSON-serialisable."""
+        return {"layer": self.layer.get_state(), "held": None if self._held is None else list(self._held)}
 
-    def set_state(self, s: list[float]) -> None:
+    def set_state(self, s: dict) -> None:
         """Restore :meth:`get_state`."""
-        self.layer.set_state(s)
+        self.layer.set_state(s["layer"])
+        held = s["held"]
+        self._held = None if held is None else (int(EncounterClass(held[0])), int(OwnshipRole(held[1])))
 
     def reset(self) -> None:
         """Forget the resolution in progress."""
         self.layer.reset()
+        self._held = None
