@@ -203,6 +203,8 @@ class Aircraft:
         values: dict[str, float] = {"safety_distance": self.safety_distance, "safety_height": self.safety_height}
         values.update(self.controller)
         values["avoidance_enabled"] = int(self.avoid and self.avoidance_on)
+        if not values["avoidance_enabled"]:  # no avoidance at all: neither the keep-out nor well clear
+            values["daa_enabled"] = 0
         values["wp_count"] = len(self.waypoints_ned)
         for i, wp in enumerate(self.waypoints_ned):
             for axis, c in zip("xyz", wp):

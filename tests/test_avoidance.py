@@ -147,11 +147,21 @@ def _fly_encounter(
 ):
     """Own aircraft north at 75 m/s; a constant-velocity intruder meets its track at t_meet, ``dz`` m below.
 
+    The collision-avoidance layer alone (``daa_enabled = 0``): the keep-out is what is tested here
+    (the remain-well-clear layer above it: tests/test_daa.py).
+
     Returns rows ``(3-D separation, speed, east, status, avoidance_active, horizontal separation,
     vertical separation)``, m, m/s, m, -, -, m, m.
     """
     ctrl = build_controller(
-        {"wp_count": 1, "wp00_n_x": 9000.0, "wp00_n_y": 0.0, "wp00_n_z": -1000.0, "avoidance_enabled": avoid}
+        {
+            "wp_count": 1,
+            "wp00_n_x": 9000.0,
+            "wp00_n_y": 0.0,
+            "wp00_n_z": -1000.0,
+            "avoidance_enabled": avoid,
+            "daa_enabled": 0,
+        }
     )
     x0 = np.zeros(12)
     x0[2], x0[3] = -1000.0, 75.0

@@ -408,7 +408,7 @@ def test_a_crabbed_head_on_in_a_20_m_s_crosswind_stays_head_on(fmus) -> None:
     v = np.column_stack([ac.signal(n) for n in ("v_n_x", "v_n_y", "v_n_z")])
     q = intruder.position
     w = np.gradient(q, res.time, axis=0)
-    avoiding = np.nonzero(ac.signal("avoidance_active") > 0.5)[0]
+    avoiding = np.nonzero((ac.signal("avoidance_active") > 0.5) | (ac.signal("daa_kind") > 0))[0]
     rows = np.arange(int(10.0 / H), avoiding[0])
     assert len(rows) > 100
     crab = np.degrees(enc.wrap_angle(ac.signal("psi")[rows] - enc.track(v[rows])))

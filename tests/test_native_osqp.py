@@ -95,7 +95,7 @@ def recorded() -> dict:
 
     osqp.OSQP.setup = spy
     try:
-        ctrl = build_controller({})
+        ctrl = build_controller({"daa_enabled": 0})  # the keep-out rows in the recorded QPs
     finally:
         osqp.OSQP.setup = original
     qp, samples = ctrl.qp, []

@@ -69,8 +69,14 @@ HANDOVER = 40.0  #: s, when the intruder's slot becomes active (CPA at 60 s)
 
 
 def _head_on(glitch: dict[str, float] | None, t_glitch: tuple[float, float], radius_glitch: float = 0.0):
-    """Head-on at 75 m/s each, 9 km apart; the inputs corrupted over ``t_glitch``; min true separation, m."""
-    ctrl = build_controller({"wp_count": 1, "wp00_n_x": 20000.0, "wp00_n_y": 0.0, "wp00_n_z": -1000.0})
+    """Head-on at 75 m/s each, 9 km apart; the inputs corrupted over ``t_glitch``; min true separation, m.
+
+    The intruder is handed over 20 s before the closest approach, too late for well clear: the
+    collision-avoidance layer alone (``daa_enabled = 0``) is what the issue's case tests.
+    """
+    ctrl = build_controller(
+        {"wp_count": 1, "wp00_n_x": 20000.0, "wp00_n_y": 0.0, "wp00_n_z": -1000.0, "daa_enabled": 0}
+    )
     x0 = np.zeros(N_X)
     x0[2], x0[3] = -1000.0, 75.0
     plant = RigidBodyPlant(P, x0)
