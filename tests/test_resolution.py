@@ -93,7 +93,6 @@ def fly(
     roll_rate: float = math.radians(30.0),
     record: bool = False,
     noise: tuple[float, float, int] | None = None,
-    memoryless: bool = False,
 ):
     """Fly the fleet for ``t_end`` s; every ``period`` s each avoiding aircraft asks its layer for a
     reference (the others of its scenario are its intruders) and then tracks it as the controller
@@ -103,9 +102,10 @@ def fly(
 
     Returns per pair (S, A, A): well clear lost, NMAC, seconds inside the well-clear volume; per aircraft
     the largest track and altitude deviation from the mission and the airspeed range; and, if asked,
-    the trajectories (K, S, A, 3) and the resolutions (per step, a dict (s, a) -> Resolution).
+    the trajectories (K, S, A, 3), the resolutions (per step, a dict (s, a) -> Resolution) and the
+    inputs of every layer call (``((s, a), args of ResolutionLayer.step)``).
     ``noise = (sigma_p, sigma_v, seed)`` adds Gaussian errors (m, m/s, horizontal) to the intruders'
-    states the layers are told; ``memoryless`` resets every layer before each call.
+    states the layers are told.
     """
     rng = None if noise is None else np.random.default_rng(noise[2])
     S, A = fleet.psi.shape
@@ -125,7 +125,7 @@ def fly(
     va_lo, va_hi = fleet.va.copy(), fleet.va.copy()
     done = np.zeros(S, bool)
     clear = ~fleet.avoids.copy()  # the last answer of each layer was clear of conflict
-    traj, resolutions = [], []
+    traj, resolutions, inputs = [], [], []
     n_steps = int(round(t_end / dt))
     every = int(round(period / dt))
     eye = np.eye(A, dtype=bool)[None]
@@ -149,9 +149,20 @@ def fly(
                     horizontal = np.array([1.0, 1.0, 0.0])
                     intr_p = intr_p + rng.normal(0.0, noise[0], intr_p.shape) * horizontal
                     intr_v = intr_v + rng.normal(0.0, noise[1], intr_v.shape) * horizontal
-                if memoryless:
-                    layer.reset()
-                res = layer.step(t, fleet.p[s, a], v[s, a], intr_p, intr_v, fleet.wind, fleet.track_m[s, a], vz_m, gs_m)
+                args = (
+                    t,
+                    fleet.p[s, a].copy(),
+                    v[s, a].copy(),
+                    intr_p,
+                    intr_v,
+                    fleet.wind,
+                    fleet.track_m[s, a],
+                    vz_m,
+                    gs_m,
+                )
+                res = layer.step(*args)
+                if record:
+                    inputs.append(((s, a), args))
                 chi_ref[s, a], vz_ref[s, a], va_ref[s, a] = res.track_ref, res.vz_ref, res.airspeed_ref
                 clear[s, a] = res.clear_of_conflict
                 step_res[(s, a)] = res
@@ -199,6 +210,7 @@ def fly(
     if record:
         out["traj"] = np.array(traj)
         out["resolutions"] = resolutions
+        out["inputs"] = inputs
     return out
 
 
@@ -433,6 +445,15 @@ def test_head_on_turns_right_and_keeps_well_clear() -> None:
     assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) < 0.0  # the intruder passes on our left
 
 
+def test_two_cooperating_aircraft_head_on_both_turn_right() -> None:
+    out = fly(_pair_fleet(*_encounter(180.0, V), intruder_avoids=True), 100.0, record=True)
+    assert not out["lost"].any()
+    for a in (0, 1):
+        sides = {r[(0, a)].side for r in out["resolutions"] if (0, a) in r and r[(0, a)].kind == ResolutionKind.HEADING}
+        assert sides == {1}
+    assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) < 0.0  # each passes the other on its left
+
+
 def test_head_on_with_a_lateral_offset_to_the_left_still_turns_right() -> None:
     """The intruder 300 m to our left: turning left would be shorter; the rule says right."""
     res = _first(*_encounter(180.0, V, miss=(0.0, -300.0, 0.0)))
@@ -591,18 +612,23 @@ def test_200_random_intruders_seen_60_s_before_cpa_are_resolved_without_entering
 def test_hysteresis_holds_the_side_over_a_noisy_sequence() -> None:
     """Overtaken from dead astern (no side preferred by the rules), the intruder's reported position and
     velocity noisy (30 m, 1 m/s), the resolution flown: once the layer acts the side never flips, and
-    well clear holds; the same without the layer's memory flips sides."""
+    well clear holds."""
     g = _encounter(0.0, 115.0, t_cpa=100.0)
-
-    def sides(memoryless: bool) -> list[int]:
-        out = fly(_pair_fleet(*g), 120.0, period=0.5, record=True, noise=(30.0, 1.0, 5), memoryless=memoryless)
-        if not memoryless:
-            assert not out["lost"][0, 0, 1]
-        return [r[(0, 0)].side for r in out["resolutions"] if (0, 0) in r and r[(0, 0)].kind == ResolutionKind.HEADING]
-
-    held = sides(False)
+    out = fly(_pair_fleet(*g), 120.0, period=0.5, record=True, noise=(30.0, 1.0, 5))
+    assert not out["lost"][0, 0, 1]
+    answers = [r[(0, 0)] for r in out["resolutions"] if (0, 0) in r]
+    held = [r.side for r in answers if r.kind == ResolutionKind.HEADING]
     assert len(held) > 10 and len(set(held)) == 1
-    assert len(set(sides(True))) == 2
+    # Without memory, the noise alone picks the side in this geometry (at the stand-on time, 38 s in).
+    rng = np.random.default_rng(8)
+    t = 38.0
+    fresh = set()
+    for _ in range(30):
+        p_i = g[2] + g[3] * t + rng.normal(0.0, 30.0, 3) * [1.0, 1.0, 0.0]
+        v_i = g[3] + rng.normal(0.0, 1.0, 3) * [1.0, 1.0, 0.0]
+        r, _ = resolve(t, g[0] + g[1] * t, g[1], p_i[None], v_i[None], PERF, ResolutionSettings(), ResolutionState())
+        fresh.add(r.side)
+    assert {1, -1} <= fresh
 
 
 def test_the_state_round_trips_through_an_array_and_json() -> None:

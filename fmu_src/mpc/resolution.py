@@ -50,6 +50,7 @@ import numpy as np
 from fmu_src.mpc.bands import Band, Bands, BandSettings, OwnshipNow, OwnshipPerformance, compute_bands, crosses_ahead
 from fmu_src.mpc.encounter import RULES_OF_THE_AIR, EncounterClass, OwnshipRole, RulesOfTheAir, geometry_class, role
 from fmu_src.mpc.settings import Limits
+from fmu_src.mpc.well_clear import horizontal_miss_distance, time_to_horizontal_cpa
 
 __all__ = [
     "Resolution",
@@ -103,6 +104,10 @@ class ResolutionSettings:
         first, m/s.
     recovery_hysteresis : float
         In a recovery, another kind or side must regain well clear this much sooner to be taken, s.
+    clear_miss_factor : float
+        "Clear of conflict" waits while an intruder still approaches with a miss distance within
+        this many HMD* and a vertical separation within this many ZTHR (a cooperating aircraft's
+        resolution makes our mission free only while it flies it).
     """
 
     bands: BandSettings = field(default_factory=BandSettings)
@@ -114,6 +119,7 @@ class ResolutionSettings:
     edge_margin: int = 1
     crossing_rate: float = 1.0
     recovery_hysteresis: float = 5.0
+    clear_miss_factor: float = 2.5
 
     def __post_init__(self) -> None:
         kinds = [ResolutionKind(k) for k in self.priority]
@@ -124,7 +130,7 @@ class ResolutionSettings:
             )
         if not 0.0 < self.max_track_change <= math.pi:
             raise ValueError(f"ResolutionSettings.max_track_change = {self.max_track_change!r} rad: must be in (0, pi]")
-        for name in ("stand_on_time", "clear_hold", "crossing_rate", "recovery_hysteresis"):
+        for name in ("stand_on_time", "clear_hold", "crossing_rate", "recovery_hysteresis", "clear_miss_factor"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise ValueError(f"ResolutionSettings.{name} = {value!r}: must be finite and >= 0")
@@ -472,6 +478,7 @@ def resolve(
             and _free_around(trk, chi_ref, m * 2.0 * math.pi / cfg.n_tracks, True)
             and _free_around(vsb, vz_m, m * cfg.vs_step)
             and _free_around(gsb, gs_m, m * cfg.gs_step)
+            and not _near_pass_ahead(p_own_n, v_own_n, p_intr_n, v_intr_n, settings)
         )
         if clear:
             if not new.clearing:
@@ -639,6 +646,25 @@ def _airspeed_for(own: OwnshipNow, chi: float, gs: float) -> float:
     vx = gs * math.cos(chi) - float(own.wind_ne[0])
     vy = gs * math.sin(chi) - float(own.wind_ne[1])
     return math.hypot(vx, vy)
+
+
+def _near_pass_ahead(p_own_n, v_own_n, p_intr_n, v_intr_n, settings: ResolutionSettings) -> bool:
+    """An intruder still approaches for a near pass: closing horizontally, its closest point within
+    the look-ahead, its miss distance within ``clear_miss_factor`` HMD* and its vertical separation
+    there within ``clear_miss_factor`` ZTHR (straight lines at the present velocities).
+
+    Such a pass keeps the resolution: the mission's trajectory may be free only because the other
+    aircraft is resolving too, and it would turn back as well.
+    """
+    if not len(p_intr_n):
+        return False
+    s = p_intr_n - p_own_n
+    v = v_intr_n - v_own_n
+    vol, k = settings.bands.volume, settings.clear_miss_factor
+    t = time_to_horizontal_cpa(s, v)
+    closing = s[:, 0] * v[:, 0] + s[:, 1] * v[:, 1] < 0.0
+    near = (horizontal_miss_distance(s, v) < k * vol.hmd) & (np.abs(s[:, 2] + t * v[:, 2]) < k * vol.z_thr)
+    return bool((closing & near & (t <= settings.bands.look_ahead)).any())
 
 
 def _crossing_our_level(p_own_n, v_own_n, p_intr_n, v_intr_n, critical: int, settings: ResolutionSettings) -> bool:
