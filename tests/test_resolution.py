@@ -5,12 +5,14 @@ the resolutions flown by a kinematic point-mass model written here (bank-limited
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 
+from fmu_src.fmi.config import controller_config
 from fmu_src.mpc import well_clear as wc
 from fmu_src.mpc.bands import BandSettings, compute_bands, horizontal_cpa, lowc_window, nmac_window
 from fmu_src.mpc.encounter import EncounterClass as C
@@ -23,14 +25,16 @@ from fmu_src.mpc.resolution import (
     performance_from_limits,
     resolve,
 )
-from fmu_src.mpc.settings import Limits
 
 V = 75.0  # m/s
 G = 9.80665
 BANK_MAX = math.radians(45.0)  # the controller's default bank limit
 ALT = 1000.0  # m
 VS_MAX = V * math.sin(0.0873)  # the controller's default climb angle, m/s
-LIMITS = Limits(speed_min=0.95 * V, speed_max=1.05 * V, bank_max=BANK_MAX, pitch_max=0.5236, climb_angle_max=0.0873)
+# The controller's default limits (whatever else they hold), with a 5 % speed band around V.
+LIMITS = dataclasses.replace(
+    controller_config({}).limits, speed_min=0.95 * V, speed_max=1.05 * V, bank_max=BANK_MAX, climb_angle_max=0.0873
+)
 PERF = performance_from_limits(LIMITS, V, G)
 D = wc.DO365_WELL_CLEAR.dmod
 
