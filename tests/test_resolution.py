@@ -730,6 +730,15 @@ def test_altitude_limits_remove_the_vertical_speeds_that_cross_them() -> None:
     assert b.vertical_speed.feasible[(vz <= 0.0)].all()
 
 
+def test_a_stopped_ownship_in_a_wind_gets_finite_answers() -> None:
+    """No airspeed, no ground speed, a 10 m/s wind: no division by zero; every output finite."""
+    g = _encounter(180.0, V)
+    res, _ = resolve(
+        0.0, g[0], np.zeros(3), g[2][None], g[3][None], PERF, ResolutionSettings(), ResolutionState(), [10.0, 0, 0]
+    )
+    assert all(np.isfinite(x) for x in res.outputs().values())
+
+
 def test_no_intruders_no_conflict() -> None:
     g = _encounter(180.0, V)
     none = np.zeros((0, 3))

@@ -503,7 +503,7 @@ def _direction(delta: np.ndarray) -> np.ndarray:
 
 
 def _track_candidates(own: OwnshipNow, perf: OwnshipPerformance, tracks: np.ndarray) -> _Candidates:
-    psi, gs, ok = own.wind_triangle(tracks, own.airspeed)
+    psi, gs, ok = own.wind_triangle(tracks, max(own.airspeed, 1.0))  # (at least 1 m/s, as the turn rate)
     dpsi = _wrap(psi - own.heading)
     d = _direction(dpsi)
     t_leave = np.where(d == 0, 0.0, perf.latency + np.abs(dpsi) * (1.0 / perf.turn_rate(own.airspeed)))
