@@ -289,9 +289,9 @@ def _windows(s_n: np.ndarray, v_n: np.ndarray, duration, volume: WellClearVolume
     T = volume.tau_mod
     # The two quadratics stacked: inside DMOD, and the modified-tau test.
     lo, hi = _quadratic_interval(a, np.stack([2.0 * sv, 2.0 * sv + T * a]), np.stack([r2 - d2, r2 + T * sv - d2]))
-    moving = a > _A_MIN
-    miss2 = r2 - np.where(moving, sv * sv / np.where(moving, a, 1.0), 0.0)
-    tau_ok = miss2 <= volume.hmd * volume.hmd
+    # The line's miss distance within HMD*: (r^2 - sv^2 / a) <= HMD^2, times a (without a relative
+    # motion both intervals are the constant inside-DMOD test, and this flag does not matter).
+    tau_ok = r2 * a - sv * sv <= (volume.hmd * volume.hmd) * a
     lo_h = np.where(tau_ok, np.minimum(lo[0], lo[1]), lo[0])
     hi_h = np.where(tau_ok, np.maximum(hi[0], hi[1]), hi[0])
     lo_z, hi_z = _vertical_interval(sz, vz, volume.z_thr, volume.t_coa)
@@ -746,6 +746,7 @@ def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims) -> tuple[list[Band],
 
     out = []
     start = 0
+    t_lowc = first.min(axis=1, initial=np.inf)
     for c in dims:
         sl = slice(start, start + len(c.values))
         start = sl.stop
@@ -754,7 +755,7 @@ def _evaluate(own, perf, cfg, z_n: float, rel_p, v_i, dims) -> tuple[list[Band],
             Band(
                 values=c.values,
                 feasible=c.feasible,
-                t_lowc=first_c.min(axis=1, initial=np.inf),
+                t_lowc=t_lowc[sl],
                 t_regain=None,
                 nmac=None,
                 t_leave=c.t_leave,
