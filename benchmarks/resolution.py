@@ -81,7 +81,7 @@ def timing_table(calls: int) -> None:
 
 def _closed_loop(geoms, lost_at_sight, settings: ResolutionSettings) -> dict:
     t0 = time.perf_counter()
-    out = tr.fly_encounters(geoms, settings)
+    out = tr.fly_encounters(geoms, settings, period=2.0)
     wall = time.perf_counter() - t0
     lost = out["lost"][:, 0, 1]
     dev_track = np.degrees(out["dev_track"][:, 0])

@@ -580,7 +580,7 @@ def random_encounters(n: int, seed: int = 14) -> list[tuple[np.ndarray, ...]]:
     return out
 
 
-def fly_encounters(geoms, settings: ResolutionSettings | None = None, period: float = 2.0, t_end: float = 100.0):
+def fly_encounters(geoms, settings: ResolutionSettings | None = None, period: float = 3.0, t_end: float = 100.0):
     """Fly every encounter at once (the ownship avoiding, the intruder straight); the outputs of :func:`fly`."""
     p = np.array([[g[0], g[2]] for g in geoms])
     v = np.array([[g[1], g[3]] for g in geoms])
@@ -599,7 +599,8 @@ def fly_encounters(geoms, settings: ResolutionSettings | None = None, period: fl
 def test_200_random_intruders_seen_60_s_before_cpa_are_resolved_without_entering_the_volume() -> None:
     """Every encounter whose intruder is not already inside the well-clear volume when first seen (a
     closure too slow for 60 s: the range is within DMOD or tau_mod within 35 s at first sight) is
-    resolved without ever entering it, flown by the point-mass model; none has an NMAC."""
+    resolved without ever entering it, flown by the point-mass model with the layer called every 3 s
+    (``benchmarks/resolution.py --sweep`` flies the same set at 2 s); none has an NMAC."""
     geoms = random_encounters(200)
     lost_at_sight = np.array([bool(wc.well_clear_violation(g[2] - g[0], g[3] - g[1])) for g in geoms])
     out = fly_encounters(geoms)
