@@ -557,6 +557,32 @@ def test_an_intruder_climbing_or_descending_through_our_level(vz_i: float) -> No
     assert not out["lost"][0, 0, 1]
 
 
+def test_when_the_rules_leave_no_free_track_the_resolution_is_vertical() -> None:
+    """Head-on with an intruder 100 m above (we must turn right), and an aircraft flying our track 1.4 km
+    to our right (every right turn meets it): a descent, away from the one above; flown, well clear of
+    both and on our track."""
+    p_o, v_o, p_i, v_i = _encounter(180.0, V, 60.0, (0.0, 0.0, -100.0))
+    p_2, v_2 = np.array([0.0, 1400.0, -ALT]), V * _e(0.0)
+    res, _ = resolve(
+        0.0, p_o, v_o, np.array([p_i, p_2]), np.array([v_i, v_2]), PERF, ResolutionSettings(), ResolutionState()
+    )
+    d = _wrap(res.bands.track.values)
+    assert not (res.bands.track.free & (d > 0)).any()  # no right turn is free
+    assert res.kind == ResolutionKind.VERTICAL and res.vz_ref > 0.0  # NED: descending
+    p = np.array([[p_o, p_i, p_2]])
+    fleet = Fleet(
+        p=p,
+        psi=np.array([[0.0, math.pi, 0.0]]),
+        va=np.full((1, 3), V),
+        vz=np.zeros((1, 3)),
+        track_m=np.array([[0.0, math.pi, 0.0]]),
+        z_m=p[..., 2].copy(),
+        avoids=np.array([[True, False, False]]),
+    )
+    out = fly(fleet, 100.0)
+    assert not out["lost"][0, 0].any() and math.degrees(out["dev_track"][0, 0]) < 0.5
+
+
 def test_an_intruder_100_m_above_on_our_track_head_on() -> None:
     """Within ZTHR vertically: a conflict; resolved (by the heading, right) and well clear."""
     g = _encounter(180.0, V, 60.0, (0.0, 0.0, -100.0))
