@@ -5,12 +5,14 @@ the resolutions flown by a kinematic point-mass model written here (bank-limited
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
 
+from fmu_src.fmi.config import controller_config
 from fmu_src.mpc import well_clear as wc
 from fmu_src.mpc.bands import BandSettings, compute_bands, horizontal_cpa, lowc_window, nmac_window
 from fmu_src.mpc.encounter import EncounterClass as C
@@ -23,23 +25,15 @@ from fmu_src.mpc.resolution import (
     performance_from_limits,
     resolve,
 )
-from fmu_src.mpc.settings import Limits
 
 V = 75.0  # m/s
 G = 9.80665
 BANK_MAX = math.radians(45.0)  # the controller's default bank limit
 ALT = 1000.0  # m
 VS_MAX = V * math.sin(0.0873)  # the controller's default climb angle, m/s
-LIMITS = Limits(
-    speed_min=0.95 * V,
-    speed_max=1.05 * V,
-    bank_max=BANK_MAX,
-    pitch_max=0.5236,
-    climb_angle_max=0.0873,
-    stall_speed=30.0,
-    stall_margin=1.3,
-    vs_climb_max=10.0,
-    vs_descent_max=10.0,
+# The controller's default limits (whatever else they hold), with a 5 % speed band around V.
+LIMITS = dataclasses.replace(
+    controller_config({}).limits, speed_min=0.95 * V, speed_max=1.05 * V, bank_max=BANK_MAX, climb_angle_max=0.0873
 )
 PERF = performance_from_limits(LIMITS, V, G)
 D = wc.DO365_WELL_CLEAR.dmod
@@ -103,7 +97,6 @@ def fly(
     roll_rate: float = math.radians(30.0),
     record: bool = False,
     noise: tuple[float, float, int] | None = None,
-    memoryless: bool = False,
 ):
     """Fly the fleet for ``t_end`` s; every ``period`` s each avoiding aircraft asks its layer for a
     reference (the others of its scenario are its intruders) and then tracks it as the controller
@@ -113,9 +106,10 @@ def fly(
 
     Returns per pair (S, A, A): well clear lost, NMAC, seconds inside the well-clear volume; per aircraft
     the largest track and altitude deviation from the mission and the airspeed range; and, if asked,
-    the trajectories (K, S, A, 3) and the resolutions (per step, a dict (s, a) -> Resolution).
+    the trajectories (K, S, A, 3), the resolutions (per step, a dict (s, a) -> Resolution) and the
+    inputs of every layer call (``((s, a), args of ResolutionLayer.step)``).
     ``noise = (sigma_p, sigma_v, seed)`` adds Gaussian errors (m, m/s, horizontal) to the intruders'
-    states the layers are told; ``memoryless`` resets every layer before each call.
+    states the layers are told.
     """
     rng = None if noise is None else np.random.default_rng(noise[2])
     S, A = fleet.psi.shape
@@ -135,7 +129,7 @@ def fly(
     va_lo, va_hi = fleet.va.copy(), fleet.va.copy()
     done = np.zeros(S, bool)
     clear = ~fleet.avoids.copy()  # the last answer of each layer was clear of conflict
-    traj, resolutions = [], []
+    traj, resolutions, inputs = [], [], []
     n_steps = int(round(t_end / dt))
     every = int(round(period / dt))
     eye = np.eye(A, dtype=bool)[None]
@@ -159,9 +153,20 @@ def fly(
                     horizontal = np.array([1.0, 1.0, 0.0])
                     intr_p = intr_p + rng.normal(0.0, noise[0], intr_p.shape) * horizontal
                     intr_v = intr_v + rng.normal(0.0, noise[1], intr_v.shape) * horizontal
-                if memoryless:
-                    layer.reset()
-                res = layer.step(t, fleet.p[s, a], v[s, a], intr_p, intr_v, fleet.wind, fleet.track_m[s, a], vz_m, gs_m)
+                args = (
+                    t,
+                    fleet.p[s, a].copy(),
+                    v[s, a].copy(),
+                    intr_p,
+                    intr_v,
+                    fleet.wind,
+                    fleet.track_m[s, a],
+                    vz_m,
+                    gs_m,
+                )
+                res = layer.step(*args)
+                if record:
+                    inputs.append(((s, a), args))
                 chi_ref[s, a], vz_ref[s, a], va_ref[s, a] = res.track_ref, res.vz_ref, res.airspeed_ref
                 clear[s, a] = res.clear_of_conflict
                 step_res[(s, a)] = res
@@ -209,6 +214,7 @@ def fly(
     if record:
         out["traj"] = np.array(traj)
         out["resolutions"] = resolutions
+        out["inputs"] = inputs
     return out
 
 
@@ -443,6 +449,15 @@ def test_head_on_turns_right_and_keeps_well_clear() -> None:
     assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) < 0.0  # the intruder passes on our left
 
 
+def test_two_cooperating_aircraft_head_on_both_turn_right() -> None:
+    out = fly(_pair_fleet(*_encounter(180.0, V), intruder_avoids=True), 100.0, record=True)
+    assert not out["lost"].any()
+    for a in (0, 1):
+        sides = {r[(0, a)].side for r in out["resolutions"] if (0, a) in r and r[(0, a)].kind == ResolutionKind.HEADING}
+        assert sides == {1}
+    assert _side(out["traj"][:, 0, 0], out["traj"][:, 0, 1]) < 0.0  # each passes the other on its left
+
+
 def test_head_on_with_a_lateral_offset_to_the_left_still_turns_right() -> None:
     """The intruder 300 m to our left: turning left would be shorter; the rule says right."""
     res = _first(*_encounter(180.0, V, miss=(0.0, -300.0, 0.0)))
@@ -542,6 +557,32 @@ def test_an_intruder_climbing_or_descending_through_our_level(vz_i: float) -> No
     assert not out["lost"][0, 0, 1]
 
 
+def test_when_the_rules_leave_no_free_track_the_resolution_is_vertical() -> None:
+    """Head-on with an intruder 100 m above (we must turn right), and an aircraft flying our track 1.4 km
+    to our right (every right turn meets it): a descent, away from the one above; flown, well clear of
+    both and on our track."""
+    p_o, v_o, p_i, v_i = _encounter(180.0, V, 60.0, (0.0, 0.0, -100.0))
+    p_2, v_2 = np.array([0.0, 1400.0, -ALT]), V * _e(0.0)
+    res, _ = resolve(
+        0.0, p_o, v_o, np.array([p_i, p_2]), np.array([v_i, v_2]), PERF, ResolutionSettings(), ResolutionState()
+    )
+    d = _wrap(res.bands.track.values)
+    assert not (res.bands.track.free & (d > 0)).any()  # no right turn is free
+    assert res.kind == ResolutionKind.VERTICAL and res.vz_ref > 0.0  # NED: descending
+    p = np.array([[p_o, p_i, p_2]])
+    fleet = Fleet(
+        p=p,
+        psi=np.array([[0.0, math.pi, 0.0]]),
+        va=np.full((1, 3), V),
+        vz=np.zeros((1, 3)),
+        track_m=np.array([[0.0, math.pi, 0.0]]),
+        z_m=p[..., 2].copy(),
+        avoids=np.array([[True, False, False]]),
+    )
+    out = fly(fleet, 100.0)
+    assert not out["lost"][0, 0].any() and math.degrees(out["dev_track"][0, 0]) < 0.5
+
+
 def test_an_intruder_100_m_above_on_our_track_head_on() -> None:
     """Within ZTHR vertically: a conflict; resolved (by the heading, right) and well clear."""
     g = _encounter(180.0, V, 60.0, (0.0, 0.0, -100.0))
@@ -565,7 +606,7 @@ def random_encounters(n: int, seed: int = 14) -> list[tuple[np.ndarray, ...]]:
     return out
 
 
-def fly_encounters(geoms, settings: ResolutionSettings | None = None, period: float = 2.0, t_end: float = 100.0):
+def fly_encounters(geoms, settings: ResolutionSettings | None = None, period: float = 3.0, t_end: float = 100.0):
     """Fly every encounter at once (the ownship avoiding, the intruder straight); the outputs of :func:`fly`."""
     p = np.array([[g[0], g[2]] for g in geoms])
     v = np.array([[g[1], g[3]] for g in geoms])
@@ -584,7 +625,8 @@ def fly_encounters(geoms, settings: ResolutionSettings | None = None, period: fl
 def test_200_random_intruders_seen_60_s_before_cpa_are_resolved_without_entering_the_volume() -> None:
     """Every encounter whose intruder is not already inside the well-clear volume when first seen (a
     closure too slow for 60 s: the range is within DMOD or tau_mod within 35 s at first sight) is
-    resolved without ever entering it, flown by the point-mass model; none has an NMAC."""
+    resolved without ever entering it, flown by the point-mass model with the layer called every 3 s
+    (``benchmarks/resolution.py --sweep`` flies the same set at 2 s); none has an NMAC."""
     geoms = random_encounters(200)
     lost_at_sight = np.array([bool(wc.well_clear_violation(g[2] - g[0], g[3] - g[1])) for g in geoms])
     out = fly_encounters(geoms)
@@ -601,18 +643,23 @@ def test_200_random_intruders_seen_60_s_before_cpa_are_resolved_without_entering
 def test_hysteresis_holds_the_side_over_a_noisy_sequence() -> None:
     """Overtaken from dead astern (no side preferred by the rules), the intruder's reported position and
     velocity noisy (30 m, 1 m/s), the resolution flown: once the layer acts the side never flips, and
-    well clear holds; the same without the layer's memory flips sides."""
+    well clear holds."""
     g = _encounter(0.0, 115.0, t_cpa=100.0)
-
-    def sides(memoryless: bool) -> list[int]:
-        out = fly(_pair_fleet(*g), 120.0, period=0.5, record=True, noise=(30.0, 1.0, 5), memoryless=memoryless)
-        if not memoryless:
-            assert not out["lost"][0, 0, 1]
-        return [r[(0, 0)].side for r in out["resolutions"] if (0, 0) in r and r[(0, 0)].kind == ResolutionKind.HEADING]
-
-    held = sides(False)
+    out = fly(_pair_fleet(*g), 120.0, period=0.5, record=True, noise=(30.0, 1.0, 5))
+    assert not out["lost"][0, 0, 1]
+    answers = [r[(0, 0)] for r in out["resolutions"] if (0, 0) in r]
+    held = [r.side for r in answers if r.kind == ResolutionKind.HEADING]
     assert len(held) > 10 and len(set(held)) == 1
-    assert len(set(sides(True))) == 2
+    # Without memory, the noise alone picks the side in this geometry (at the stand-on time, 38 s in).
+    rng = np.random.default_rng(8)
+    t = 38.0
+    fresh = set()
+    for _ in range(30):
+        p_i = g[2] + g[3] * t + rng.normal(0.0, 30.0, 3) * [1.0, 1.0, 0.0]
+        v_i = g[3] + rng.normal(0.0, 1.0, 3) * [1.0, 1.0, 0.0]
+        r, _ = resolve(t, g[0] + g[1] * t, g[1], p_i[None], v_i[None], PERF, ResolutionSettings(), ResolutionState())
+        fresh.add(r.side)
+    assert {1, -1} <= fresh
 
 
 def test_the_state_round_trips_through_an_array_and_json() -> None:
@@ -708,6 +755,15 @@ def test_altitude_limits_remove_the_vertical_speeds_that_cross_them() -> None:
     # Descending (NED positive) for the 90 s look-ahead ends below the floor unless slower than ~0.55 m/s.
     assert not b.vertical_speed.feasible[(vz > 1.0)].any()
     assert b.vertical_speed.feasible[(vz <= 0.0)].all()
+
+
+def test_a_stopped_ownship_in_a_wind_gets_finite_answers() -> None:
+    """No airspeed, no ground speed, a 10 m/s wind: no division by zero; every output finite."""
+    g = _encounter(180.0, V)
+    res, _ = resolve(
+        0.0, g[0], np.zeros(3), g[2][None], g[3][None], PERF, ResolutionSettings(), ResolutionState(), [10.0, 0, 0]
+    )
+    assert all(np.isfinite(x) for x in res.outputs().values())
 
 
 def test_no_intruders_no_conflict() -> None:
