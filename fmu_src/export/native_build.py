@@ -25,6 +25,7 @@ import hashlib
 import json
 import math
 import platform
+import re
 import shlex
 import shutil
 import struct
@@ -33,6 +34,7 @@ import sys
 import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -298,6 +300,327 @@ def ziggurat_header() -> str:
             "",
         ]
     )
+
+
+# --- the controller's OSQP solver, generated at build time ----------------------------------------
+
+#: The osqp release whose generated C the workspace rewrite was written and tested against.
+OSQP_VERSION = "1.1.3"
+#: Arrays of the generated workspace that OSQP only reads in embedded mode 2 (patterns, permutations
+#: and the index maps into the KKT matrix): shared by every instance as ``const`` data.
+OSQP_SHARED_ARRAYS = frozenset(
+    {
+        "data_P_csc_p",
+        "data_P_csc_i",
+        "data_A_csc_p",
+        "data_A_csc_i",
+        "linsys_KKT_p",
+        "linsys_KKT_i",
+        "linsys_PtoKKT",
+        "linsys_AtoKKT",
+        "linsys_rhotoKKT",
+        "linsys_P",
+    }
+)
+_DECL = re.compile(r"^(?P<type>[A-Za-z_]\w*)\s+(?P<name>[A-Za-z_]\w*)(?:\[(?P<size>\d+)\])?\s*(?P<rest>=\s*\{.*|;)\s*$")
+
+
+def _workspace_declarations(text: str) -> list[dict]:
+    """The top-level declarations of OSQP's generated ``workspace.c``, in order.
+
+    Each: ``type``, ``name``, ``size`` (None for a struct object), ``init`` (the initialiser's
+    text between the braces, or None).
+
+    Raises
+    ------
+    BuildError
+        A line that is none of an array, a struct object, a comment or an include.
+    """
+    decls: list[dict] = []
+    lines = text.splitlines()
+    k = 0
+    while k < len(lines):
+        line = lines[k].rstrip()
+        k += 1
+        if not line or line.startswith(("#include", "/*", " *", "*/", "//")):
+            continue
+        m = _DECL.match(line)
+        if m is None:
+            raise BuildError(f"OSQP's generated workspace.c: unexpected line {k}: {line[:120]!r}")
+        init = None
+        if m["rest"] != ";":
+            body = [m["rest"].split("{", 1)[1]]
+            while not body[-1].rstrip().endswith("};"):
+                if k >= len(lines):
+                    raise BuildError(f"OSQP's generated workspace.c: {m['name']}'s initialiser does not end")
+                body.append(lines[k])
+                k += 1
+            init = "\n".join(body).rstrip()[:-2]
+        decls.append({"type": m["type"], "name": m["name"], "size": m["size"], "init": init})
+    return decls
+
+
+def osqp_instance_sources(workspace_c: str) -> dict[str, bytes]:
+    """``osqp_instance.h`` and ``osqp_instance.c``: OSQP's generated workspace, one copy per instance.
+
+    ``workspace.c`` defines the solver as global variables (one solver per process). This rewrite
+    turns every global into a member of the struct ``OsqpInstance`` (the arrays OSQP only reads,
+    :data:`OSQP_SHARED_ARRAYS`, stay shared ``const`` data, ``osqp_shared_<name>``), with
+
+    * ``osqp_instance_init(w)``: the members as ``workspace.c`` initialises the globals, the
+      struct objects' pointers bound to this instance's members, and the offsets of those
+      pointers recorded (checked against the number of references the initialisers make);
+    * ``osqp_instance_bind(w)``: after the struct was copied by value (an FMU state restored),
+      every recorded pointer moved by the distance between the copy and the original.
+
+    Raises
+    ------
+    BuildError
+        An unexpected line in ``workspace.c`` (another osqp release).
+    """
+    decls = _workspace_declarations(workspace_c)
+    names = {d["name"] for d in decls}
+    types = {d["name"]: d["type"] for d in decls}
+    ident = re.compile(r"\b(" + "|".join(sorted(names, key=len, reverse=True)) + r")\b")
+    member_lines, const_lines, init_lines, scan_lines, shared_lines = [], [], [], [], []
+    n_refs = 0
+    for d in decls:
+        t, name, size, init = d["type"], d["name"], d["size"], d["init"]
+        if size is not None:
+            if name in OSQP_SHARED_ARRAYS:
+                if init is None:
+                    raise BuildError(f"OSQP's generated workspace.c: shared array {name} has no initialiser")
+                const_lines.append(f"const {t} osqp_shared_{name}[{size}] = {{{init}}};")
+                shared_lines.append(f"extern const {t} osqp_shared_{name}[{size}];")
+                continue
+            member_lines.append(f"    {t} {name}[{size}];")
+            if init is None:
+                init_lines.append(f"    memset(w->{name}, 0, sizeof w->{name});")
+            else:
+                const_lines.append(f"static const {t} {name}_initial[{size}] = {{{init}}};")
+                init_lines.append(f"    memcpy(w->{name}, {name}_initial, sizeof w->{name});")
+            continue
+        member_lines.append(f"    {t} {name};")
+        if init is None:
+            raise BuildError(f"OSQP's generated workspace.c: struct object {name} has no initialiser")
+
+        def member(m: re.Match) -> str:
+            ref = m[1]
+            return f"({types[ref]} *)osqp_shared_{ref}" if ref in OSQP_SHARED_ARRAYS else f"w->{ref}"
+
+        refs = [r for r in ident.findall(init) if r not in OSQP_SHARED_ARRAYS]
+        n_refs += len(refs)
+        body = ident.sub(member, init)
+        init_lines.append(f"    w->{name} = ({t}){{{body}}};")
+        scan_lines.append(f"    scan(w, offsetof(OsqpInstance, {name}), sizeof w->{name});")
+    header = "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py from the workspace.c that osqp "
+            f"{OSQP_VERSION}'s code generation wrote",
+            " * for the controller's QP: every global of workspace.c is a member of OsqpInstance, so that each",
+            " * FMU instance has its own solver (the read-only patterns stay shared). */",
+            "#ifndef OSQP_INSTANCE_H",
+            "#define OSQP_INSTANCE_H",
+            "#include <stddef.h>",
+            '#include "types.h"',
+            '#include "algebra_impl.h"',
+            '#include "qdldl_interface.h"',
+            f"#define OSQP_INSTANCE_POINTERS {n_refs}",
+            "/* The read-only arrays, shared by every instance (OSQP_SHARED_ARRAYS of native_build.py). */",
+            *shared_lines,
+            "typedef struct {",
+            *member_lines,
+            "    /* where the pointers of the struct objects point to this instance's members */",
+            "    const void *bound_to;",
+            "    int n_pointers;",
+            "    size_t pointer_offset[OSQP_INSTANCE_POINTERS];",
+            "} OsqpInstance;",
+            "/* A fresh solver, as workspace.c defines it; 0, or -1 if the pointers were not all found. */",
+            "int osqp_instance_init(OsqpInstance *w);",
+            "/* After w was copied from another instance's memory: its pointers to its own members. */",
+            "void osqp_instance_bind(OsqpInstance *w);",
+            "#endif",
+            "",
+        ]
+    )
+    source = "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py: osqp's workspace per instance (osqp_instance.h) */",
+            "#include <stdint.h>",
+            "#include <string.h>",
+            '#include "osqp_instance.h"',
+            "",
+            *const_lines,
+            "",
+            "/* Record every pointer-sized word of a struct member that points into the instance. */",
+            "static void scan(OsqpInstance *w, size_t at, size_t size)",
+            "{",
+            "    uintptr_t lo = (uintptr_t)w, hi = lo + sizeof *w;",
+            "    for (size_t k = 0; k + sizeof(void *) <= size; k += sizeof(void *)) {",
+            "        uintptr_t p;",
+            "        memcpy(&p, (char *)w + at + k, sizeof p);",
+            "        if (p >= lo && p < hi && w->n_pointers < OSQP_INSTANCE_POINTERS)",
+            "            w->pointer_offset[w->n_pointers] = at + k;",
+            "        if (p >= lo && p < hi) ++w->n_pointers;",
+            "    }",
+            "}",
+            "",
+            "int osqp_instance_init(OsqpInstance *w)",
+            "{",
+            *init_lines,
+            "    w->n_pointers = 0;",
+            *scan_lines,
+            "    w->bound_to = w;",
+            "    return w->n_pointers == OSQP_INSTANCE_POINTERS ? 0 : -1;",
+            "}",
+            "",
+            "void osqp_instance_bind(OsqpInstance *w)",
+            "{",
+            "    if (w->bound_to == (const void *)w) return;",
+            "    uintptr_t from = (uintptr_t)w->bound_to, to = (uintptr_t)w;",
+            "    for (int k = 0; k < w->n_pointers; ++k) {",
+            "        uintptr_t p;",
+            "        memcpy(&p, (char *)w + w->pointer_offset[k], sizeof p);",
+            "        p = p - from + to;",
+            "        memcpy((char *)w + w->pointer_offset[k], &p, sizeof p);",
+            "    }",
+            "    w->bound_to = w;",
+            "}",
+            "",
+        ]
+    )
+    return {"osqp_instance.h": header.encode(), "osqp_instance.c": source.encode()}
+
+
+def _c_array(ctype: str, name: str, values: Sequence[float] | np.ndarray, per_line: int = 12) -> list[str]:
+    """A ``static const`` C array of ``values`` (doubles written to read back exactly)."""
+    flat = np.asarray(values).ravel()
+    fmt = _c_double if ctype == "double" else (lambda v: str(int(v)))
+    items = [fmt(float(v)) if ctype == "double" else fmt(v) for v in flat]
+    if not items:
+        items = ["0"]
+    rows = ["    " + ", ".join(items[i : i + per_line]) + "," for i in range(0, len(items), per_line)]
+    return [f"static const {ctype} {name}[{max(len(flat), 1)}] = {{", *rows, "};"]
+
+
+def qp_layout_header(qp: object) -> str:
+    """``mpc_qp_layout.h``: the fixed sparsity layout of the controller's QP (:class:`fmu_src.mpc.qp_layout.QpLayout`).
+
+    ``qp`` is the :class:`fmu_src.mpc.qp.LtvMpcQp` of the parameters' defaults. Besides the sizes,
+    offsets, row ranges and the index maps ``pos_A``, ``pos_B``, ``pos_K``, the header gives the
+    constant values of ``A``: most are fixed numbers, and the rate rows' coefficients are
+    ``+-1 / dt_j`` of the grid, which the C computes from its own parameters (recorded as the
+    node ``j`` and the sign; found by building the layout for two grids and comparing).
+    """
+    from fmu_src.mpc.qp_layout import QpLayout
+
+    L = qp.layout
+    N = L.N
+    dt_a = np.ldexp(1.0, -(np.arange(N) + 1))  # 1 / dt_j = 2^(j + 1): exact, and distinct per node
+    make = partial(QpLayout, L.n_x, L.n_u, N, qp.soft_index, qp.soft_scale, L.n_ko, (0, 1, 2), tuple(L.soft_rate))
+    A_a, A_b = make(dt=dt_a).A, make(dt=2.0 * dt_a).A
+    if not (np.array_equal(A_a.indptr, L.A.indptr) and np.array_equal(A_a.indices, L.A.indices)):
+        raise BuildError("the QP layout's pattern depends on the grid's step lengths: the native QP cannot hold it")
+    varies = A_a.data != A_b.data
+    dt_node = np.where(varies, np.log2(np.abs(np.where(varies, A_a.data, 1.0))).round().astype(int) - 1, -1)
+    dt_sign = np.where(varies, np.sign(A_a.data), 0).astype(int)
+    const = np.where(varies, 0.0, L.A.data)
+    placeholders = np.zeros(L.A.nnz, bool)
+    for pos in (L.pos_A, L.pos_B, L.pos_K):
+        placeholders[np.asarray(pos).ravel()] = True
+    const[placeholders] = 0.0
+    P = L.cost_matrix(qp._Q, qp._R, qp._P_N, 1.0, 1.0)
+    if P.nnz != np.count_nonzero(P.diagonal()) or (P.indices != np.repeat(np.arange(L.n_z), np.diff(P.indptr))).any():
+        raise BuildError("the QP's cost matrix of the defaults is not diagonal: the native QP cannot hold it")
+    macros = {
+        "QP_N": N,
+        "QP_NX": L.n_x,
+        "QP_NU": L.n_u,
+        "QP_NSOFT": L.n_soft,
+        "QP_NKO": L.n_ko,
+        "QP_NZ": L.n_z,
+        "QP_NC": L.n_c,
+        "QP_NNZ_A": L.A.nnz,
+        "QP_NNZ_P": P.nnz,
+        "QP_IX": L.ix,
+        "QP_IU": L.iu,
+        "QP_ISL": L.isl,
+        "QP_IA": L.ia,
+        "QP_R_DYN0": L.r_dyn[0],
+        "QP_R_DYN1": L.r_dyn[1],
+        "QP_R_U0": L.r_u[0],
+        "QP_R_U1": L.r_u[1],
+        "QP_R_SOFT0": L.r_soft[0],
+        "QP_R_SOFT1": L.r_soft[1],
+        "QP_R_KO0": L.r_ko[0],
+        "QP_R_KO1": L.r_ko[1],
+        "QP_R_SLACK0": L.r_slack[0],
+        "QP_R_SLACK1": L.r_slack[1],
+    }
+    return "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py from fmu_src/mpc/qp_layout.py (QpLayout) for the",
+            " * parameters' defaults: the QP's sizes, row ranges, index maps and constant values. */",
+            "#ifndef MPC_QP_LAYOUT_H",
+            "#define MPC_QP_LAYOUT_H",
+            *(f"#define {k} {int(v)}" for k, v in macros.items()),
+            *_c_array("int", "qp_soft_index", qp.soft_index),
+            *_c_array("double", "qp_soft_scale", qp.soft_scale),
+            *_c_array("int", "qp_soft_rate", L.soft_rate.astype(int)),
+            "/* positions in A's CSC values of -Ad_j (j = 1..N-1), -Bd_j and the keep-out normals */",
+            *_c_array("int", "qp_pos_A", L.pos_A),
+            *_c_array("int", "qp_pos_B", L.pos_B),
+            *_c_array("int", "qp_pos_K", L.pos_K),
+            "/* A's constant values; where qp_A_dt_sign is +-1 the value is qp_A_dt_sign / dt[qp_A_dt_node] */",
+            *_c_array("double", "qp_A_const", const),
+            *_c_array("signed char", "qp_A_dt_sign", dt_sign, 40),
+            *_c_array("short", "qp_A_dt_node", dt_node, 40),
+            "/* the variable of each diagonal entry of P (the pattern of the defaults' weights) */",
+            *_c_array("int", "qp_P_var", P.indices),
+            "#endif",
+            "",
+        ]
+    )
+
+
+_OSQP_DATE = re.compile(rb"autogenerated by OSQP on [^\n]*")
+
+
+def generated_osqp_solver(qp: object) -> dict[str, bytes]:
+    """OSQP's C for the QP ``qp`` (a set-up :class:`fmu_src.mpc.qp.LtvMpcQp`), flat, with the per-instance workspace.
+
+    ``codegen(..., parameters="matrices")`` of the installed osqp (offline: the sources ship inside
+    the package) writes the solver's sources and ``workspace.c``; ``workspace.c`` becomes
+    ``osqp_instance.c/.h`` (:func:`osqp_instance_sources`); the example ``emosqp.c`` and the
+    Python wrapper are left out.
+
+    Raises
+    ------
+    BuildError
+        Another osqp release than :data:`OSQP_VERSION`, or the generation failed.
+    """
+    import osqp
+
+    version = getattr(osqp, "__version__", "?")
+    if version != OSQP_VERSION:
+        raise BuildError(
+            f"the native controller's solver is generated with osqp {OSQP_VERSION} (its workspace layout is "
+            f"rewritten per instance); this is osqp {version}: install osqp=={OSQP_VERSION}"
+        )
+    files: dict[str, bytes] = {}
+    with tempfile.TemporaryDirectory(prefix="uav_osqp_codegen_") as tmp:
+        gen = Path(tmp) / "gen"
+        try:
+            qp.solver.codegen(str(gen), parameters="matrices", force_rewrite=True, compile=False, extension_name=None)
+        except Exception as e:  # noqa: BLE001 - osqp raises several kinds; the build says which
+            raise BuildError(f"OSQP's code generation failed: {type(e).__name__}: {e}") from None
+        for path in sorted([*(gen / "src").glob("*.c"), *(gen / "inc").rglob("*.h"), gen / "osqp_configure.h"]):
+            if path.name in files:
+                raise BuildError(f"OSQP's generated sources hold two files named {path.name}")
+            # No generation date: the same QP gives the same sources (and GUID).
+            files[path.name] = _OSQP_DATE.sub(b"generated by OSQP", path.read_bytes())
+        files.update(osqp_instance_sources((gen / "workspace.c").read_text(encoding="utf-8")))
+    return files
 
 
 #: Headers a model's sources need besides the table, written at build time, by spec key.
