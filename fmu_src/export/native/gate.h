@@ -79,6 +79,11 @@ typedef struct {
  * (allowed [-6.28319, 6.28319])", the theta singularity), or 0 (msg set to ""). */
 int measurement_problem(const double x[GATE_N_X], char *msg, size_t msg_size);
 
+/* numpy's R @ v (3 x 3 times 3) in the order of the Python reference's BLAS (OpenBLAS dgemv on an
+ * x86-64 with FMA, as measured here: fma(R[i][2], v[2], fma(R[i][0], v[0], R[i][1] v[1]))), so that
+ * v_n = R_nb v_b is bit-identical to the Python's; with another BLAS the two differ by a rounding. */
+void matvec3_numpy(double R[3][3], const double v[3], double out[3]);
+
 /* MeasurementGate(airframe, max_hold) and reset(); max_hold < 0 is taken as 0. */
 void gate_init(MeasurementGate *gate, const Airframe *af, int max_hold);
 /* Forget the reference (MeasurementGate.reset). */
