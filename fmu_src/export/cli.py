@@ -42,8 +42,7 @@ def make_parser(prog: str = "build_fmu.py") -> argparse.ArgumentParser:
         default="python",
         help="which build: 'python' the pythonfmu FMUs in DIR (the model runs in the host's Python with numpy, "
         f"scipy and osqp), 'native' FMUs compiled from C with the system C compiler into DIR/{NATIVE_SUBDIR} "
-        "(no Python inside; they also carry their C sources), 'both' the two side by side; the controller has no "
-        "native build yet (default: %(default)s)",
+        "(no Python inside; they also carry their C sources), 'both' the two side by side (default: %(default)s)",
     )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--force", action="store_true", help="rebuild even when the FMU is up to date with the sources")
@@ -124,11 +123,17 @@ def main(argv: Sequence[str] | None = None, prog: str = "build_fmu.py") -> int:
         return 1 if stale else 0
     try:
         if native_keys:
-            native_todo = [k for k in native_keys if args.force or fmu_is_stale(native_out / SPECS[k].fmu_name)]
+            native_todo = [
+                k
+                for k in native_keys
+                if args.force
+                or (args.nn is not None and k == "controller")
+                or fmu_is_stale(native_out / SPECS[k].fmu_name)
+            ]
             for k in native_keys:
                 if k not in native_todo:
                     print(f"{native_out / SPECS[k].fmu_name}: up to date (use --force to rebuild)")
-            for path in build_native_fmus(native_out, native_todo).values():
+            for path in build_native_fmus(native_out, native_todo, nn_weights=args.nn).values():
                 print(f"{path}: built (native)")
         which = python_keys
         if not which:

@@ -623,17 +623,201 @@ def generated_osqp_solver(qp: object) -> dict[str, bytes]:
     return files
 
 
+def controller_constants_header() -> str:
+    """``controller_constants.h``: the constants of ``fmu_src/mpc`` the C controller uses, from the Python.
+
+    Status codes and their descriptions (:mod:`fmu_src.mpc.status`), the obstacle slots
+    (:mod:`fmu_src.mpc.slots`), the plan outputs and waypoints (:mod:`fmu_src.mpc.settings`), the
+    slack weights (:mod:`fmu_src.mpc.protection`), the recovery law (:mod:`fmu_src.mpc.fallback`),
+    the guidance's default gains (:class:`fmu_src.mpc.guidance.GuidanceConfig`) and the SDC model's
+    Taylor threshold (:mod:`fmu_src.mpc.sdc`).
+    """
+    from dataclasses import fields as dc_fields
+
+    from fmu_src.mpc import fallback, guidance, protection, sdc, settings, slots, status
+
+    gains = {f.name: f.default for f in dc_fields(guidance.GuidanceConfig) if f.name.endswith(("_gain", "_max"))}
+    st = status.Status
+    lines = [
+        "/* Written by fmu_src/export/native_build.py from fmu_src/mpc (status, slots, settings, protection,",
+        " * fallback, guidance, sdc). */",
+        "#ifndef CONTROLLER_CONSTANTS_H",
+        "#define CONTROLLER_CONSTANTS_H",
+        f"#define PLAN_POINTS {settings.PLAN_POINTS}",
+        f"#define MAX_WAYPOINTS {settings.MAX_WAYPOINTS}",
+        f"#define MAX_OBSTACLES {slots.MAX_OBSTACLES}",
+        f"#define N_OBS_FIELDS {slots.N_OBS_FIELDS}",
+        f"#define KIND_SPHERE {slots.KIND_SPHERE}",
+        f"#define KIND_CYLINDER {slots.KIND_CYLINDER}",
+        *_c_array("double", "slot_column_min", [slots.COLUMN_RANGES[c][0] for c in slots.REAL_COLUMNS]),
+        *_c_array("double", "slot_column_max", [slots.COLUMN_RANGES[c][1] for c in slots.REAL_COLUMNS]),
+        "static const char *const slot_real_columns[] = {" + ", ".join(_c_string(c) for c in slots.REAL_COLUMNS) + "};",
+        f"#define SLACK_WEIGHT_QUAD {_c_double(protection.SLACK_WEIGHT[0])}",
+        f"#define SLACK_WEIGHT_LIN {_c_double(protection.SLACK_WEIGHT[1])}",
+        f"#define RECOVERY_OMEGA {_c_double(fallback.RECOVERY_OMEGA)}",
+        f"#define RECOVERY_ZETA {_c_double(fallback.RECOVERY_ZETA)}",
+        f"#define RECOVERY_SPEED_GAIN {_c_double(fallback.RECOVERY_SPEED_GAIN)}",
+        f"#define GUIDANCE_HEADING_GAIN {_c_double(gains['heading_gain'])}",
+        f"#define GUIDANCE_ALTITUDE_GAIN {_c_double(gains['altitude_gain'])}",
+        f"#define SDC_TAYLOR_BELOW {_c_double(sdc.TAYLOR_BELOW)}",
+        *(f"#define STATUS_{s.name} ({int(s)})" for s in st),
+        f"#define STATUS_MIN ({min(int(s) for s in st)})",
+        f"#define STATUS_MAX ({max(int(s) for s in st)})",
+        "/* Status descriptions, indexed by code - STATUS_MIN */",
+        "static const char *const status_descriptions[] = {"
+        + ", ".join(_c_string(st(k).description) for k in range(min(st), max(st) + 1))
+        + "};",
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def nn_weights_header(nn: object) -> str:
+    """``nn_weights.h``: the network of prediction models 1 and 2 (an :class:`fmu_src.mpc.nn.NnModel`) as C data.
+
+    The weights are those the pythonfmu FMU would load: the ``.npz`` given to ``build_fmu.py --nn``,
+    or the shipped default weights. Inference only: layer sizes, weights, biases, the
+    normalisation, the kind, and the airframe the network was trained for (checked at
+    initialisation as :func:`fmu_src.mpc.prediction.checked_network` does).
+    """
+    from fmu_src.mpc.nn import N_IN, N_OUT
+
+    sizes = list(nn.layer_sizes)
+    lines = [
+        "/* Written by fmu_src/export/native_build.py from the network's .npz (fmu_src/mpc/nn.py NnModel). */",
+        "#ifndef NN_WEIGHTS_H",
+        "#define NN_WEIGHTS_H",
+        f"#define NN_WEIGHTS_KIND {'NN_FULL' if nn.kind == 'full' else 'NN_RESIDUAL'}",
+        f"#define NN_LAYERS {len(nn.weights)}",
+        f"#define NN_IN {N_IN}",
+        f"#define NN_OUT {N_OUT}",
+        f"#define NN_MAX_WIDTH {max(sizes)}",
+        *_c_array("int", "nn_sizes", sizes),
+    ]
+    for i, (W, b) in enumerate(zip(nn.weights, nn.biases)):
+        lines += _c_array("double", f"nn_w{i}", W, 6) + _c_array("double", f"nn_b{i}", b, 6)
+    layers = range(len(nn.weights))
+    lines += [
+        "static const double *const nn_weights[NN_LAYERS] = {" + ", ".join(f"nn_w{i}" for i in layers) + "};",
+        "static const double *const nn_biases[NN_LAYERS] = {" + ", ".join(f"nn_b{i}" for i in layers) + "};",
+        *_c_array("double", "nn_in_mean", nn.in_mean, 7),
+        *_c_array("double", "nn_in_std", nn.in_std, 7),
+        *_c_array("double", "nn_out_mean", nn.out_mean, 6),
+        *_c_array("double", "nn_out_std", nn.out_std, 6),
+        "/* mass, J_xx, J_yy, J_zz, g, rho, CdA_x, CdA_y, CdA_z of the training data's airframe */",
+        *_c_array(
+            "double",
+            "nn_trained_for",
+            [getattr(nn.params, n) for n in ("mass", "J_xx", "J_yy", "J_zz", "g", "rho", "CdA_x", "CdA_y", "CdA_z")],
+            9,
+        ),
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _type_indices(table: Sequence) -> dict[str, int]:
+    """Each variable's index in the array of its type, as :func:`variables_header` numbers them."""
+    counts: dict[str, int] = {}
+    out = {}
+    for v in table:
+        out[v.name] = counts.get(v.type, 0)
+        counts[v.type] = out[v.name] + 1
+    return out
+
+
+def controller_io_header(spec: FmuSpec) -> str:
+    """``controller_io.h``: where the controller model finds its repeated variables in the typed value arrays.
+
+    The waypoints (``wpJJ_n_a``, ``wpJJ_fly_over``), the obstacle slots (``obsI_<column>``), the
+    state and wind inputs, the commands and the plan points, by the variable table's names
+    (:mod:`fmu_src.fmi.variables`, :mod:`fmu_src.mpc.slots`, :mod:`plant.state`).
+    """
+    from fmu_src.fmi.variables import WIND_INPUTS
+    from fmu_src.mpc.settings import MAX_WAYPOINTS, PLAN_POINTS
+    from fmu_src.mpc.slots import MAX_OBSTACLES, SLOT_COLUMNS
+    from plant.state import INPUT_NAMES, STATE_NAMES
+
+    idx = _type_indices(spec.table)
+    types = {v.name: v.type for v in spec.table}
+
+    def of(names: Sequence[str], kind: str) -> list[int]:
+        wrong = [n for n in names if types.get(n) != kind]
+        if wrong:
+            raise BuildError(f"{spec.model_name}: variables {wrong} are not {kind} variables of the table")
+        return [idx[n] for n in names]
+
+    wp = [f"wp{j:02d}_n_{a}" for j in range(MAX_WAYPOINTS) for a in "xyz"]
+    slot_real = [f"obs{i}_{c}" for i in range(MAX_OBSTACLES) for c in SLOT_COLUMNS[2:]]
+    plan = [f"plan{j:02d}_n_{a}" for j in range(PLAN_POINTS) for a in "xyz"]
+    return "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py from fmu_src/fmi/variables.py: the controller's repeated",
+            " * variables, as indices into the typed arrays of ModelValues. */",
+            "#ifndef CONTROLLER_IO_H",
+            "#define CONTROLLER_IO_H",
+            *_c_array("int", "io_wp_r", of(wp, "Real")),
+            *_c_array("int", "io_wp_fly_over_i", of([f"wp{j:02d}_fly_over" for j in range(MAX_WAYPOINTS)], "Integer")),
+            *_c_array("int", "io_obs_active_b", of([f"obs{i}_active" for i in range(MAX_OBSTACLES)], "Boolean")),
+            *_c_array("int", "io_obs_kind_i", of([f"obs{i}_kind" for i in range(MAX_OBSTACLES)], "Integer")),
+            *_c_array("int", "io_obs_real_r", of(slot_real, "Real")),
+            *_c_array("int", "io_state_r", of(list(STATE_NAMES), "Real")),
+            *_c_array("int", "io_wind_r", of([v.name for v in WIND_INPUTS], "Real")),
+            *_c_array("int", "io_command_r", of(list(INPUT_NAMES), "Real")),
+            *_c_array("int", "io_plan_r", of(plan, "Real")),
+            "#endif",
+            "",
+        ]
+    )
+
+
+def controller_generated_files(nn_weights: Path | None = None) -> dict[str, bytes]:
+    """The generated sources of the native controller, by file name.
+
+    From the Python controller of the parameters' defaults (:func:`fmu_src.fmi.config.build_controller`):
+    OSQP's solver for its QP (:func:`generated_osqp_solver`: the sparsity pattern and the KKT
+    factorisation's ordering, so ``horizon_steps`` is fixed to its default), the QP layout
+    (:func:`qp_layout_header`); the constants (:func:`controller_constants_header`), the
+    variable indices (:func:`controller_io_header`), the network of prediction models 1 and 2
+    (:func:`nn_weights_header`: ``nn_weights``, else the shipped default weights, as the pythonfmu
+    FMU loads them) and the compiled kernels' source ``fmu_src/mpc/native/mpc_kernels.c``.
+
+    Raises
+    ------
+    BuildError
+        The weights are not usable, or as :func:`generated_osqp_solver`.
+    """
+    from fmu_src.fmi.config import build_controller
+    from fmu_src.mpc import kernels
+    from fmu_src.mpc.nn import NnModel, NnWeightsError, load_default
+
+    try:
+        nn = load_default() if nn_weights is None else NnModel.load(nn_weights)
+    except (OSError, NnWeightsError) as e:
+        raise BuildError(f"the native controller's network weights {nn_weights or 'default'}: {e}") from None
+    ctrl = build_controller({}, None, None)
+    files = generated_osqp_solver(ctrl.qp)
+    files["mpc_qp_layout.h"] = qp_layout_header(ctrl.qp).encode()
+    files["controller_constants.h"] = controller_constants_header().encode()
+    files["controller_io.h"] = controller_io_header(SPECS["controller"]).encode()
+    files["nn_weights.h"] = nn_weights_header(nn).encode()
+    files["mpc_kernels.c"] = kernels.SOURCE.read_bytes()
+    return files
+
+
 #: Headers a model's sources need besides the table, written at build time, by spec key.
 _GENERATED = {"plant": {"plant_constants.h": plant_constants_header, "numpy_ziggurat.h": ziggurat_header}}
 
 
 def has_native_model(spec: FmuSpec) -> bool:
-    """Whether ``spec`` has a C model for the native build (the controller's C port comes later)."""
+    """Whether ``spec`` has a C model for the native build."""
     return bool(spec.native_sources)
 
 
-def native_sources(spec: FmuSpec) -> dict[str, bytes]:
-    """Every file of ``sources/`` but ``fmu_guid.h``, by file name.
+def native_sources(spec: FmuSpec, nn_weights: Path | None = None) -> dict[str, bytes]:
+    """Every file of ``sources/`` but ``fmu_guid.h``, by file name (``nn_weights``: the controller's network).
 
     Raises
     ------
@@ -659,6 +843,12 @@ def native_sources(spec: FmuSpec) -> dict[str, bytes]:
     files["fmu_variables.h"] = variables_header(spec).encode()
     for name, make in _GENERATED.get(spec.key, {}).items():
         files[name] = make().encode()
+    if spec.key == "controller":
+        generated = controller_generated_files(nn_weights)
+        clash = sorted(set(generated) & set(files))
+        if clash:
+            raise BuildError(f"{spec.fmu_name}: generated sources {clash} clash with the hand-written ones")
+        files.update(generated)
     return dict(sorted(files.items()))
 
 
@@ -762,8 +952,10 @@ def guid_of(model_description: bytes) -> str:
     return ET.fromstring(model_description).get("guid", "")
 
 
-def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
+def build_native_fmu(spec: FmuSpec, out_dir: Path, nn_weights: Path | None = None) -> Path:
     """Build ``<out_dir>/<model>.fmu`` natively: the binary for this machine, its sources, the model description.
+
+    ``nn_weights``: the controller's network weights (``--nn``; default: the shipped ones).
 
     Returns
     -------
@@ -776,7 +968,7 @@ def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
         No native model, a missing source, no C compiler, a failed compile, or an FMU that
         fmpy's validation rejects.
     """
-    files = native_sources(spec)
+    files = native_sources(spec, nn_weights)
     xml = native_model_description(spec, files)
     guid = guid_of(xml)
     files = dict(files)
@@ -803,6 +995,9 @@ def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
             "numpy": np.__version__,
             "built_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         }
+        if nn_weights is not None and spec.key == "controller":
+            data = Path(nn_weights).read_bytes()
+            info["nn_weights"] = {"file": Path(nn_weights).name, "sha256": hashlib.sha256(data).hexdigest()}
         members = {
             "modelDescription.xml": xml,
             f"binaries/{folder}/{spec.model_name}{suffix}": binary.read_bytes(),
@@ -824,8 +1019,12 @@ def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
     return dest
 
 
-def build_native_fmus(out_dir: Path, which: Sequence[str] = ("plant",)) -> dict[str, Path]:
+def build_native_fmus(
+    out_dir: Path, which: Sequence[str] = ("controller", "plant"), nn_weights: Path | None = None
+) -> dict[str, Path]:
     """Build the native FMUs ``which`` (keys of :data:`~fmu_src.export.specs.SPECS`) into ``out_dir``.
+
+    ``nn_weights``: the controller's network weights (default: the shipped ones).
 
     Returns
     -------
@@ -840,7 +1039,7 @@ def build_native_fmus(out_dir: Path, which: Sequence[str] = ("plant",)) -> dict[
     unknown = [k for k in which if k not in SPECS]
     if unknown:
         raise BuildError(f"unknown FMU(s) {unknown}; choose from {sorted(SPECS)}")
-    return {k: build_native_fmu(SPECS[k], Path(out_dir)) for k in which}
+    return {k: build_native_fmu(SPECS[k], Path(out_dir), nn_weights) for k in which}
 
 
 def _validate(fmu: Path) -> None:
@@ -855,7 +1054,11 @@ def _validate(fmu: Path) -> None:
 
 
 def native_is_stale(info: Mapping, spec: FmuSpec) -> bool:
-    """Whether a native FMU with this ``build_info.json`` is older than its sources (or not buildable now)."""
+    """Whether a native FMU with this ``build_info.json`` is older than its sources (or not buildable now).
+
+    The controller's sources include its generated solver (regenerated here, about 2 s); a controller
+    built with other network weights than the shipped ones (``--nn``) counts as stale.
+    """
     try:
         return info.get("source_sha256") != native_digest(native_sources(spec))
     except BuildError:

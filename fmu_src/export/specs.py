@@ -99,6 +99,28 @@ SPECS: dict[str, FmuSpec] = {
         data=("fmu_src/mpc/weights/*.npz",),
         capabilities=dict(_COMMON_FLAGS),
         initial_dependencies=_controller_initial_dependencies(),
+        # The generated ones (OSQP's solver, the QP layout, the constants, the network, the
+        # kernels' source) come from fmu_src.export.native_build.controller_generated_files.
+        native_sources=(
+            "uav_controller_model.c",
+            "uav_controller_model.h",
+            "mpc_controller.c",
+            "mpc_controller.h",
+            "mpc_qp.c",
+            "mpc_qp.h",
+            "mpc_nn.c",
+            "mpc_nn.h",
+            "guidance.c",
+            "guidance.h",
+            "gate.c",
+            "gate.h",
+            "protection.c",
+            "protection.h",
+            "wind.c",
+            "wind.h",
+            "rigid_body.c",
+            "rigid_body.h",
+        ),
     ),
     "plant": FmuSpec(
         key="plant",

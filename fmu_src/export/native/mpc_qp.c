@@ -175,7 +175,7 @@ void mpc_qp_forget_duals(MpcQp *qp)
     }
 }
 
-double mpc_qp_solver_rho(MpcQp *qp) { return solver_of(qp)->settings->rho; }
+double mpc_qp_solver_rho(const MpcQp *qp) { return qp->osqp.settings.rho; /* a member: no pointer to follow */ }
 
 void mpc_qp_set_solver_rho(MpcQp *qp, double rho) { osqp_update_rho(solver_of(qp), rho); }
 

@@ -76,7 +76,7 @@ void mpc_qp_set_soft_bounds(MpcQp *qp, const double *lo, const double *hi);
 void mpc_qp_solve(MpcQp *qp, const double *Ad, const double *Bd, const double *e, const double *x0, const double *x_ref,
                   const double *u_ref, const double *warm_U, const double *warm_X, QpResult *res);
 /* The OSQP step size now in the solver (it may differ from qp->rho after a solve that adapted it). */
-double mpc_qp_solver_rho(MpcQp *qp);
+double mpc_qp_solver_rho(const MpcQp *qp);
 /* Set the solver's step size (a restored state). */
 void mpc_qp_set_solver_rho(MpcQp *qp, double rho);
 
