@@ -1,0 +1,900 @@
+"""The controller's stages in C (issue 15) held equal to the Python that defines them.
+
+``fmu_src/export/native/{guidance,gate,protection,wind}.c`` are compiled once per module into a
+shared library (the compiler of :func:`fmu_src.mpc.kernels.find_c_compiler`, the native build's
+flags but with visible symbols) and called with ctypes. Each function is compared with
+:mod:`fmu_src.mpc.guidance`, :mod:`fmu_src.mpc.gate`, :mod:`fmu_src.mpc.protection` and
+:mod:`fmu_src.mpc.wind` on seeded random inputs and on the calls the Python controller made in
+two real closed-loop flights (the library controller flying :class:`plant.integrators.RigidBodyPlant`):
+a mission in wind with fly-by, tight, fly-over and last-waypoint turns, and the glitch fuzz of
+``tests/glitch_fuzz.py`` with head-on intruders.
+
+Tolerance: bit-identical (``==`` on every double, NaN equal to NaN, and equal message text)
+everywhere but inside the plan check (``gate_plan_violation``), whose stacked matrix products numpy
+hands to BLAS in an order of its own (measured: 1 in 3 entries differ in the last bit from a
+sequential sum); there the verdicts and messages are held equal, the residuals being compared only
+through them. Bit-identity holds because the C does the operations of the Python in its order
+(``-ffp-contract=off``), with CPython's correctly rounded ``math.hypot``, Python's float modulo and
+``**`` (libm's ``pow``), numpy's pairwise sum of nine, and numpy's OpenBLAS order for ``R @ v``
+(``matvec3_numpy``) reproduced.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import re
+import subprocess
+from pathlib import Path
+
+import glitch_fuzz as gf
+import numpy as np
+import pytest
+
+from fmu_src.export.native_build import CFLAGS
+from fmu_src.fmi.config import build_controller
+from fmu_src.mpc import controller as controller_mod
+from fmu_src.mpc import gate as gate_mod
+from fmu_src.mpc import guidance as guid_mod
+from fmu_src.mpc import protection as prot_mod
+from fmu_src.mpc import settings as settings_mod
+from fmu_src.mpc import wind as wind_mod
+from fmu_src.mpc.kernels import find_c_compiler
+from plant.integrators import RigidBodyPlant
+from plant.params import AirframeParams
+from plant.state import N_X, STATES
+
+NATIVE = Path(__file__).resolve().parent.parent / "fmu_src" / "export" / "native"
+SOURCES = ("guidance.c", "gate.c", "protection.c", "wind.c", "rigid_body.c")
+HEADERS = ("guidance.h", "gate.h", "protection.h", "wind.h")
+P = AirframeParams()
+DP = ctypes.POINTER(ctypes.c_double)
+MSG = 512
+#: Bytes reserved for one C stage struct (WaypointGuidance is about 1.1 kB).
+OPAQUE = 8192
+GUID_STATE_LEN, GATE_STATE_LEN = 20, 22
+
+
+class GuidanceConfig(ctypes.Structure):
+    _fields_ = [
+        (n, ctypes.c_double)
+        for n in (
+            "speed_cmd",
+            "acceptance_radius",
+            "los_distance",
+            "bank_turn",
+            "climb_angle_max",
+            "g",
+            "heading_gain",
+            "altitude_gain",
+            "bank_ref_max",
+        )
+    ]
+
+
+class GuidTurn(ctypes.Structure):
+    _fields_ = [
+        ("angle", ctypes.c_double),
+        ("radius", ctypes.c_double),
+        ("anticipation", ctypes.c_double),
+        ("fly_by", ctypes.c_int),
+        ("passing_distance", ctypes.c_double),
+    ]
+
+
+class Airframe(ctypes.Structure):
+    _fields_ = [
+        *((n, ctypes.c_double) for n in ("mass", "J_xx", "J_yy", "J_zz", "g", "rho", "CdA_x", "CdA_y", "CdA_z")),
+        ("u_min", ctypes.c_double * 6),
+        ("u_max", ctypes.c_double * 6),
+    ]
+
+
+class EnvelopeLimits(ctypes.Structure):
+    _fields_ = [
+        (n, ctypes.c_double)
+        for n in (
+            "speed_min",
+            "speed_max",
+            "bank_max",
+            "pitch_max",
+            "climb_angle_max",
+            "stall_speed",
+            "stall_margin",
+            "vs_climb_max",
+            "vs_descent_max",
+        )
+    ]
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(DP)
+
+
+def _arr(x, n: int | None = None) -> np.ndarray:
+    a = np.ascontiguousarray(np.asarray(x, float).ravel())
+    assert n is None or a.size == n
+    return a
+
+
+@pytest.fixture(scope="module")
+def lib(tmp_path_factory):
+    """The stages compiled into one shared library, with the warnings as errors."""
+    cc = find_c_compiler()
+    if cc is None:
+        pytest.skip("no C compiler (the native stages need C99 and libm)")
+    out = tmp_path_factory.mktemp("native_stages") / "stages.so"
+    flags = [f for f in CFLAGS if f != "-fvisibility=hidden"]
+    cmd = [*cc, *flags, "-Werror", "-pedantic", "-I.", "-o", str(out), *SOURCES, "-lm"]
+    r = subprocess.run(cmd, cwd=NATIVE, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    L = ctypes.CDLL(str(out))
+    c_int, c_double, c_char_p, c_void_p, size_t = (
+        ctypes.c_int,
+        ctypes.c_double,
+        ctypes.c_char_p,
+        ctypes.c_void_p,
+        ctypes.c_size_t,
+    )
+    sig = {
+        "wrap_angle": (c_double, [c_double]),
+        "turn_radius": (c_double, [c_double] * 4),
+        "turn_geometry": (None, [DP, DP, DP, c_int, c_double, ctypes.POINTER(GuidTurn)]),
+        "mission_turns": (c_int, [DP, DP, ctypes.POINTER(c_int), c_int, c_double, ctypes.POINTER(GuidTurn)]),
+        "rate_limited_response": (None, [c_double, DP, c_int, c_double, c_double, DP, DP]),
+        "guidance_init": (
+            c_int,
+            [
+                c_void_p,
+                DP,
+                c_int,
+                ctypes.POINTER(GuidanceConfig),
+                DP,
+                c_double,
+                ctypes.POINTER(c_int),
+                c_char_p,
+                size_t,
+            ],
+        ),
+        "guidance_update": (None, [c_void_p, DP, DP]),
+        "guidance_commands": (None, [c_void_p, DP, DP, c_double, DP, DP, DP]),
+        "guidance_path_ahead": (c_int, [c_void_p, DP, DP, DP, c_int, DP, DP, DP]),
+        "guidance_references": (None, [c_void_p, DP, c_double, c_double, DP, c_int, DP, DP, DP]),
+        "guidance_get_state": (None, [c_void_p, DP]),
+        "guidance_set_state": (c_int, [c_void_p, DP, c_char_p, size_t]),
+        "measurement_problem": (c_int, [DP, c_char_p, size_t]),
+        "gate_init": (None, [c_void_p, ctypes.POINTER(Airframe), c_int]),
+        "gate_reset": (None, [c_void_p]),
+        "gate_check": (c_int, [c_void_p, c_double, DP, c_char_p, size_t]),
+        "gate_plan_violation": (c_int, [c_void_p, DP, DP, DP, DP, DP, c_int, c_char_p, size_t]),
+        "gate_get_state": (None, [c_void_p, DP]),
+        "gate_set_state": (c_int, [c_void_p, DP, c_char_p, size_t]),
+        "protection_name": (c_char_p, [c_int]),
+        "envelope_bounds": (None, [ctypes.POINTER(EnvelopeLimits), c_int, DP, DP, DP]),
+        "protection_init": (None, [c_void_p, ctypes.POINTER(Airframe), ctypes.POINTER(EnvelopeLimits), c_double]),
+        "protection_command": (c_int, [c_void_p, DP, DP, DP, DP, DP, ctypes.POINTER(c_int)]),
+        "body_wind": (None, [DP, c_int, DP, DP]),
+        "wind_problem": (c_int, [DP, c_int, c_char_p, size_t]),
+        "stage_float_repr": (c_char_p, [c_double, c_char_p]),
+    }
+    for name, (res, args) in sig.items():
+        f = getattr(L, name)
+        f.restype, f.argtypes = res, args
+    return L
+
+
+# --- Python <-> C helpers -------------------------------------------------------------------------
+
+
+def c_airframe(p: AirframeParams = P) -> Airframe:
+    a = Airframe(*(getattr(p, n) for n in ("mass", "J_xx", "J_yy", "J_zz", "g", "rho", "CdA_x", "CdA_y", "CdA_z")))
+    a.u_min[:] = p.u_min.tolist()
+    a.u_max[:] = p.u_max.tolist()
+    return a
+
+
+def c_guid_cfg(c: guid_mod.GuidanceConfig) -> GuidanceConfig:
+    return GuidanceConfig(*(getattr(c, f[0]) for f in GuidanceConfig._fields_))
+
+
+def c_limits(lim: settings_mod.Limits) -> EnvelopeLimits:
+    return EnvelopeLimits(*(getattr(lim, f[0]) for f in EnvelopeLimits._fields_))
+
+
+def guidance_state_array(s: dict, n_wp: int) -> np.ndarray:
+    """The Python guidance's get_state() in the C layout (guidance.h GUID_S_*)."""
+    a = np.zeros(GUID_STATE_LEN)
+    a[0] = s["index"]
+    a[1:4], a[4:7] = s["start"], s["leg_start"]
+    a[7], a[8], a[9] = float(s["complete"]), s["final_course"], s["final_z"]
+    arc = s["arc"]
+    if arc is not None:
+        a[10] = 1.0
+        a[11:13], a[13], a[14] = arc["centre"], arc["radius"], arc["direction"]
+        a[15:17], a[17] = arc["exit"], arc["course_out"]
+    a[18], a[19] = s["wind_speed"], n_wp
+    return a
+
+
+def gate_state_array(s: dict) -> np.ndarray:
+    """The Python gate's get_state() in the C layout (gate.h GATE_S_*)."""
+    a = np.zeros(GATE_STATE_LEN)
+    if s["ref_x"] is not None:
+        a[0], a[1:13] = 1.0, s["ref_x"]
+    a[13:16], a[16], a[17], a[18] = s["ref_v_n"], s["ref_t"], float(s["trusted"]), s["held"]
+    a[19], a[20], a[21] = s["turn"], s["last_w"], s["last_t"]
+    return a
+
+
+class CGuidance:
+    """A WaypointGuidance in C, driven like the Python one."""
+
+    def __init__(self, lib, wp, cfg, start, heading0, fly_over=None) -> None:
+        self.lib = lib
+        self.buf = (ctypes.c_double * (OPAQUE // 8))()
+        self.wp = np.ascontiguousarray(np.asarray(wp, float).reshape(-1, 3))
+        self.n = len(self.wp)
+        fo = None if fly_over is None else (ctypes.c_int * max(self.n, 1))(*[int(bool(f)) for f in fly_over])
+        msg = ctypes.create_string_buffer(MSG)
+        rc = lib.guidance_init(
+            self.buf, _ptr(self.wp), self.n, c_guid_cfg(cfg), _ptr(_arr(start, 3)), float(heading0), fo, msg, MSG
+        )
+        assert rc == 0, msg.value
+
+    def update(self, p, wind=None) -> None:
+        self.lib.guidance_update(self.buf, _ptr(_arr(p, 3)), None if wind is None else _ptr(_arr(wind, 3)))
+
+    def commands(self, p, v, psi) -> tuple[float, float, float]:
+        out = [ctypes.c_double() for _ in range(3)]
+        self.lib.guidance_commands(self.buf, _ptr(_arr(p, 3)), _ptr(_arr(v, 3)), float(psi), *map(ctypes.byref, out))
+        return tuple(o.value for o in out)
+
+    def path_ahead(self, p, v, tau, wind=None) -> tuple[np.ndarray, np.ndarray, int]:
+        tau = _arr(tau)
+        hc, tr = np.empty(len(tau)), np.empty(len(tau))
+        w = None if wind is None else _ptr(_arr(wind, 3))
+        fast = self.lib.guidance_path_ahead(
+            self.buf, _ptr(_arr(p, 3)), _ptr(_arr(v, 3)), _ptr(tau), len(tau), w, _ptr(hc), _ptr(tr)
+        )
+        return hc, tr, fast
+
+    def references(self, x0, psi_cmd, z_t, tau, ahead=None) -> np.ndarray:
+        tau = _arr(tau)
+        ref = np.empty((len(tau), N_X))
+        hc = tr = None
+        if ahead is not None:
+            hc, tr = _arr(ahead.heading_change), _arr(ahead.turn_rate)
+        self.lib.guidance_references(
+            self.buf,
+            _ptr(_arr(x0, N_X)),
+            float(psi_cmd),
+            float(z_t),
+            _ptr(tau),
+            len(tau),
+            None if hc is None else _ptr(hc),
+            None if tr is None else _ptr(tr),
+            _ptr(ref),
+        )
+        return ref
+
+    def state(self) -> np.ndarray:
+        s = np.empty(GUID_STATE_LEN)
+        self.lib.guidance_get_state(self.buf, _ptr(s))
+        return s
+
+    def set_state(self, s: np.ndarray) -> tuple[int, str]:
+        msg = ctypes.create_string_buffer(MSG)
+        rc = self.lib.guidance_set_state(self.buf, _ptr(_arr(s, GUID_STATE_LEN)), msg, MSG)
+        return rc, msg.value.decode()
+
+
+class CGate:
+    """A MeasurementGate in C."""
+
+    def __init__(self, lib, max_hold: int, airframe: AirframeParams = P) -> None:
+        self.lib = lib
+        self.buf = (ctypes.c_double * (OPAQUE // 8))()
+        lib.gate_init(self.buf, c_airframe(airframe), max_hold)
+
+    def check(self, t: float, x) -> tuple[str, str]:
+        msg = ctypes.create_string_buffer(MSG)
+        v = self.lib.gate_check(self.buf, float(t), _ptr(_arr(x, N_X)), msg, MSG)
+        return ("accept", "reject", "jump")[v], msg.value.decode()
+
+    def state(self) -> np.ndarray:
+        s = np.empty(GATE_STATE_LEN)
+        self.lib.gate_get_state(self.buf, _ptr(s))
+        return s
+
+    def set_state(self, s) -> tuple[int, str]:
+        msg = ctypes.create_string_buffer(MSG)
+        rc = self.lib.gate_set_state(self.buf, _ptr(_arr(s, GATE_STATE_LEN)), msg, MSG)
+        return rc, msg.value.decode()
+
+
+class CProtection:
+    """An EnvelopeProtection in C."""
+
+    def __init__(self, lib, airframe: AirframeParams, limits: settings_mod.Limits, Ts: float) -> None:
+        self.lib = lib
+        self.buf = (ctypes.c_double * (OPAQUE // 8))()
+        lib.protection_init(self.buf, c_airframe(airframe), c_limits(limits), Ts)
+
+    def command(self, x, u, wind, d_hat) -> tuple[np.ndarray, tuple[str, ...]]:
+        out = np.empty(6)
+        act = (ctypes.c_int * 4)()
+        w = None if wind is None else _ptr(_arr(wind, 3))
+        n = self.lib.protection_command(
+            self.buf, _ptr(_arr(x, N_X)), _ptr(_arr(u, 6)), w, _ptr(_arr(d_hat, 6)), _ptr(out), act
+        )
+        return out, tuple(self.lib.protection_name(act[i]).decode() for i in range(n))
+
+
+def c_measurement_problem(lib, x) -> str | None:
+    msg = ctypes.create_string_buffer(MSG)
+    return msg.value.decode() if lib.measurement_problem(_ptr(_arr(x, N_X)), msg, MSG) else None
+
+
+def c_wind_problem(lib, w) -> str | None:
+    msg = ctypes.create_string_buffer(MSG)
+    w = _arr(w)
+    return msg.value.decode() if lib.wind_problem(_ptr(w), len(w), msg, MSG) else None
+
+
+def same_bits(a, b) -> bool:
+    """Equal as doubles, NaN included (bit-identical but for the NaN payload and the zero sign)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return a.shape == b.shape and bool(np.all((a == b) | (np.isnan(a) & np.isnan(b))))
+
+
+# --- constants and tables -------------------------------------------------------------------------
+
+
+def _defines() -> dict[str, str]:
+    out = {}
+    for h in HEADERS:
+        for m in re.finditer(r"^#define (\w+) (\S+)\s*$", (NATIVE / h).read_text(), re.M):
+            out[m.group(1)] = m.group(2)
+    return out
+
+
+def test_constants_and_state_table_are_the_pythons(lib) -> None:
+    """Every constant the C stages define equals the Python's (exact doubles), and so does the state table."""
+    d = _defines()
+    expected = {
+        "GUID_MAX_WAYPOINTS": settings_mod.MAX_WAYPOINTS,
+        "GUID_TURN_BANK_FRACTION": guid_mod.TURN_BANK_FRACTION,
+        "GUID_FLYBY_MAX_TURN": guid_mod.FLYBY_MAX_TURN,
+        "GUID_CRAB_MAX": guid_mod.CRAB_MAX,
+        "GATE_N_X": N_X,
+        "GATE_COS_THETA_MIN": gate_mod.COS_THETA_MIN,
+        "GATE_HOLD_TIME": gate_mod.GATE_HOLD_TIME,
+        "GATE_FLOOR_POSITION": gate_mod.FLOOR_POSITION,
+        "GATE_FLOOR_VELOCITY": gate_mod.FLOOR_VELOCITY,
+        "GATE_FLOOR_ATTITUDE": gate_mod.FLOOR_ATTITUDE,
+        "GATE_FLOOR_RATE": gate_mod.FLOOR_RATE,
+        "PROT_PLAN_MARGIN_AIRSPEED": prot_mod.PLAN_MARGIN[0],
+        "PROT_PLAN_MARGIN_BANK": prot_mod.PLAN_MARGIN[1],
+        "PROT_PLAN_MARGIN_PITCH": prot_mod.PLAN_MARGIN[2],
+        "PROT_PLAN_MARGIN_VS": prot_mod.PLAN_MARGIN[3],
+        "PROT_BRAKING_FRACTION": prot_mod.BRAKING_FRACTION,
+        "PROT_MIN_PITCH_AUTHORITY": prot_mod.MIN_PITCH_AUTHORITY,
+        "WIND_MAX": settings_mod.WIND_MAX,
+        "WIND_SPEED_AIR": wind_mod.SPEED_AIR,
+        "WIND_SPEED_GROUND": wind_mod.SPEED_GROUND,
+    }
+    for key in ("bank", "pitch", "vs", "airspeed"):
+        expected[f"PROT_COMMAND_MARGIN_{key.upper()}"] = prot_mod.COMMAND_MARGIN[key]
+        expected[f"PROT_RECOVER_BAND_{key.upper()}"] = prot_mod.RECOVER_BAND[key]
+    for name, value in expected.items():
+        assert name in d, f"{name} is not #defined in {HEADERS}"
+        assert float(d[name]) == float(value), (name, d[name], value)
+    names = (ctypes.c_char_p * N_X).in_dll(lib, "gate_state_names")
+    units = (ctypes.c_char_p * N_X).in_dll(lib, "gate_state_units")
+    lo = (ctypes.c_double * N_X).in_dll(lib, "gate_state_min")
+    hi = (ctypes.c_double * N_X).in_dll(lib, "gate_state_max")
+    for i, s in enumerate(STATES):
+        assert (names[i].decode(), units[i].decode(), lo[i], hi[i]) == (s.name, s.unit, s.min, s.max)
+
+
+def test_float_repr_and_wrap_angle(lib) -> None:
+    """Python's float repr (in the messages) and wrap_angle, on random and edge values."""
+    rng = np.random.default_rng(1)
+    vals = np.concatenate(
+        [
+            rng.normal(size=2000) * 10.0 ** rng.uniform(-20, 20, 2000),
+            [0.0, -0.0, 1e16, 1e15, 9999999999999998.0, 1e-4, 1e-5, 0.1, 75.0, 1e300, 5e-324, math.pi],
+            [math.inf, -math.inf, math.nan],
+        ]
+    )
+    buf = ctypes.create_string_buffer(40)
+    for v in vals.tolist():
+        assert lib.stage_float_repr(v, buf).decode() == repr(v)
+    angles = np.concatenate(
+        [
+            rng.uniform(-50, 50, 5000),
+            [math.pi, -math.pi, 3 * math.pi, -3 * math.pi, 2 * math.pi, 0.0, -0.0, 1e-300, 1e6, -1e6],
+            math.pi + np.arange(-5, 6) * 2e-16,
+            -math.pi + np.arange(-5, 6) * 2e-16,
+        ]
+    )
+    for a in angles.tolist():
+        assert same_bits(lib.wrap_angle(a), guid_mod.wrap_angle(a)), a
+
+
+# --- guidance ---------------------------------------------------------------------------------------
+
+
+def _random_cfg(rng) -> guid_mod.GuidanceConfig:
+    return guid_mod.GuidanceConfig(
+        speed_cmd=float(rng.uniform(30, 120)),
+        acceptance_radius=float(rng.uniform(20, 400)),
+        los_distance=float(rng.uniform(100, 1500)),
+        bank_turn=float(rng.uniform(0.2, 1.0)),
+        climb_angle_max=float(rng.uniform(0.05, 0.3)),
+        g=9.80665,
+        heading_gain=float(rng.uniform(0.1, 1.0)),
+        altitude_gain=float(rng.uniform(0.02, 0.2)),
+        bank_ref_max=float(rng.uniform(1.0, 1.4)),
+    )
+
+
+def test_turn_geometry_mission_turns_and_responses(lib) -> None:
+    """turn_radius, turn_geometry, mission_turns and rate_limited_response on random inputs: bit for bit."""
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        m = int(rng.integers(0, 8))
+        start = rng.normal(size=3) * 3000
+        wp = rng.normal(size=(m, 3)) * 10.0 ** rng.uniform(1, 4)
+        fo = rng.random(m) < 0.3
+        radius = guid_mod.turn_radius(float(rng.uniform(30, 100)), float(rng.uniform(-30, 30)), 0.5, 9.81)
+        assert lib.turn_radius(75.0, -12.0, 0.6, 9.81) == guid_mod.turn_radius(75.0, -12.0, 0.6, 9.81)
+        py = guid_mod.mission_turns(start, wp, fo, radius)
+        out = (GuidTurn * max(m, 1))()
+        fo_c = (ctypes.c_int * max(m, 1))(*fo.astype(int).tolist())
+        n = lib.mission_turns(_ptr(_arr(start[:2])), _ptr(np.ascontiguousarray(wp)), fo_c, m, radius, out)
+        assert n == len(py)
+        for t_py, t_c in zip(py, out[:n]):
+            got = (t_c.angle, t_c.radius, t_c.anticipation, bool(t_c.fly_by), t_c.passing_distance)
+            assert got == (t_py.angle, t_py.radius, t_py.anticipation, t_py.fly_by, t_py.passing_distance)
+    tau = np.concatenate([[0.1], 0.1 + np.cumsum(rng.uniform(0.05, 2.0, 29))])
+    y, yd = np.empty(30), np.empty(30)
+    for _ in range(300):
+        delta, gain, rate = (
+            float(rng.normal() * 10 ** rng.uniform(-3, 3)),
+            float(rng.uniform(0.01, 2)),
+            float(rng.uniform(0.01, 20)),
+        )
+        lib.rate_limited_response(delta, _ptr(tau), 30, gain, rate, _ptr(y), _ptr(yd))
+        with np.errstate(over="ignore"):  # numpy evaluates both branches of its where
+            py_y, py_yd = guid_mod.rate_limited_response(delta, tau, gain, rate)
+        assert same_bits(y, py_y) and same_bits(yd, py_yd)
+
+
+class _Recorder:
+    """Records the Python guidance's calls in a flight: the constructor's arguments, then every
+    update, commands, path_ahead and references call with its arguments, result and state after."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.inits: list[tuple] = []
+        self.calls: list[tuple] = []
+        cls = guid_mod.WaypointGuidance
+        rec = self
+        orig = {n: getattr(cls, n) for n in ("__init__", "update", "commands", "path_ahead", "references")}
+
+        def init(self, waypoints_n, cfg, start_n, heading0, fly_over=None):
+            orig["__init__"](self, waypoints_n, cfg, start_n, heading0, fly_over)
+            rec.inits.append((self, np.array(waypoints_n, float), cfg, np.array(start_n, float), heading0, fly_over))
+
+        def wrap(name):
+            def f(self, *args):
+                out = orig[name](self, *args)
+                copies = tuple(np.array(a, float) if isinstance(a, np.ndarray) else a for a in args)
+                kept = out  # the caller edits the references it gets: keep a copy
+                if isinstance(out, np.ndarray):
+                    kept = out.copy()
+                elif isinstance(out, guid_mod.PathAhead):
+                    kept = guid_mod.PathAhead(out.heading_change.copy(), out.turn_rate.copy())
+                rec.calls.append((self, name, copies, kept, guidance_state_array(self.get_state(), len(self.wp))))
+                return out
+
+            return f
+
+        monkeypatch.setattr(cls, "__init__", init)
+        for n in ("update", "commands", "path_ahead", "references"):
+            monkeypatch.setattr(cls, n, wrap(n))
+
+
+def _replay_guidance(lib, rec: _Recorder) -> dict[str, int]:
+    """Drive a C guidance with the recorded calls; every result and every state after a call equal."""
+    c_of = {}
+    counts = {"update": 0, "commands": 0, "path_ahead": 0, "fast": 0, "references": 0, "arc": 0, "switch": 0}
+    for g, wp, cfg, start, heading0, fly_over in rec.inits:
+        c_of[id(g)] = CGuidance(lib, wp, cfg, start, heading0, fly_over)
+    last_index = {}
+    for g, name, args, out, state_after in rec.calls:
+        c = c_of[id(g)]
+        counts[name] += 1
+        if name == "update":
+            c.update(*args)
+        elif name == "commands":
+            assert c.commands(*args) == out
+        elif name == "path_ahead":
+            hc, tr, fast = c.path_ahead(*args)
+            assert same_bits(hc, out.heading_change) and same_bits(tr, out.turn_rate)
+            counts["fast"] += fast
+        else:
+            assert same_bits(c.references(*args), out)
+        s = c.state()
+        assert same_bits(s, state_after), (name, s, state_after)
+        counts["arc"] += int(s[10] == 1.0)
+        if name == "update" and last_index.get(id(g), 0) != s[0]:
+            counts["switch"] += 1
+        last_index[id(g)] = s[0]
+    return counts
+
+
+def _mission_params(wps, fly_over) -> dict:
+    v: dict = {"wp_count": len(wps)}
+    for i, (n, e, d) in enumerate(wps):
+        v[f"wp{i:02d}_n_x"], v[f"wp{i:02d}_n_y"], v[f"wp{i:02d}_n_z"] = n, e, d
+        v[f"wp{i:02d}_fly_over"] = int(fly_over[i])
+    return v
+
+
+def test_guidance_over_a_closed_loop_mission_in_wind(lib, monkeypatch) -> None:
+    """The library controller flies a mission in a 15 m/s wind through the Python plant; the C guidance,
+    fed the same calls, gives the same commands, path ahead, references and state at every sample:
+    fly-by arcs, tight turns on short legs, a fly-over waypoint, a descent and a climb, and the last
+    waypoint with the course held after it."""
+    rec = _Recorder(monkeypatch)
+    wps = [
+        (800.0, 0.0, -1000.0),
+        (800.0, 1200.0, -1000.0),  # 90 degrees on legs shorter than the anticipation: a tighter arc
+        (1100.0, 1500.0, -1030.0),  # a short leg, and a descent
+        (1200.0, 2200.0, -1030.0),  # fly-over
+        (700.0, 2600.0, -1000.0),  # the last, and a climb
+    ]
+    fly_over = [False, False, False, True, False]
+    wind = np.array([9.0, -12.0, 0.0])
+    ctrl = build_controller(_mission_params(wps, fly_over))
+    x0 = np.zeros(N_X)
+    x0[2], x0[3] = -1000.0, 75.0
+    plant = RigidBodyPlant(P, x0, wind_n=wind)
+    obs = np.zeros((8, 9))
+    steps, done = 0, None
+    while steps < 900 and (done is None or steps < done + 30):  # 3 s on the last course after the mission
+        r = ctrl.step(steps * 0.1, plant.x, obs, wind)
+        plant.step(r.u, 0.1)
+        assert r.status == 0
+        steps += 1
+        if done is None and ctrl.guidance.complete:
+            done = steps
+    assert ctrl.guidance.complete  # the whole mission was flown
+    counts = _replay_guidance(lib, rec)
+    assert counts["update"] == steps and counts["references"] == steps
+    assert counts["switch"] == len(wps)  # every waypoint sequenced, each on its own sample
+    assert counts["arc"] > 100  # samples flown on a fly-by arc
+    assert 0 < counts["fast"] < counts["path_ahead"]  # both the straight fast path and turns ahead
+
+
+def _kinematic_flight(g, rng, steps: int, wind) -> None:
+    """A point mass that turns towards the guidance's heading command at 0.1 rad/s^... (rate-limited), in wind."""
+    p = np.array(g.start, float)
+    psi = float(rng.uniform(-math.pi, math.pi))
+    V = g.cfg.speed_cmd
+    tau = np.concatenate([[0.1], 0.1 + np.cumsum(np.geomspace(0.1, 2.5, 29))])
+    for _ in range(steps):
+        v_n = np.array([V * math.cos(psi), V * math.sin(psi), 0.0]) + (0 if wind is None else wind)
+        g.update(p, wind)
+        psi_cmd, z_t, _ = g.commands(p, v_n, psi)
+        ahead = g.path_ahead(p, v_n, tau, wind)
+        x0 = np.zeros(N_X)
+        x0[2], x0[3], x0[8] = p[2], V, psi
+        g.references(x0, psi_cmd, z_t - p[2], tau, ahead)
+        psi += max(-0.15, min(0.15, float(guid_mod.wrap_angle(psi_cmd - psi))))
+        p = p + 1.0 * v_n
+        p[2] += max(-3.0, min(3.0, z_t - p[2]))
+
+
+def test_guidance_on_random_missions(lib, monkeypatch) -> None:
+    """30 random missions (random legs from 50 m to 8 km, fly-over flags, winds, settings) flown by a
+    point mass under the guidance, with and without wind: the C guidance equal at every call."""
+    rec = _Recorder(monkeypatch)
+    rng = np.random.default_rng(3)
+    for i in range(30):
+        m = int(rng.integers(0, 7))
+        start = np.array([*rng.normal(size=2) * 500, -1000.0])
+        wp = np.cumsum(
+            rng.normal(size=(m, 3)) * [10.0 ** rng.uniform(1.7, 3.9), 10.0 ** rng.uniform(1.7, 3.9), 20.0], 0
+        )
+        wp += start
+        fo = (rng.random(m) < 0.3).tolist() if rng.random() < 0.7 else None
+        wind = None if i % 3 == 0 else np.array([*rng.normal(size=2) * 10, 0.0])
+        g = guid_mod.WaypointGuidance(wp, _random_cfg(rng), start, float(rng.uniform(-3, 3)), fo)
+        _kinematic_flight(g, rng, 150, wind)
+    counts = _replay_guidance(lib, rec)
+    assert counts["update"] == 30 * 150 and counts["arc"] > 100 and counts["switch"] > 30
+
+
+def test_guidance_state_round_trip_and_refusals(lib) -> None:
+    """get_state / set_state: a state set into a fresh guidance flies on identically; bad states are
+    refused with the field, the value and what is allowed, and leave the guidance unchanged."""
+    rng = np.random.default_rng(4)
+    cfg = _random_cfg(rng)
+    wp = np.array([[3000.0, 0.0, -1000.0], [3000.0, 3000.0, -1000.0], [0.0, 3000.0, -1000.0]])
+    start = np.array([0.0, 0.0, -1000.0])
+    a = CGuidance(lib, wp, cfg, start, 0.0)
+    py = guid_mod.WaypointGuidance(wp, cfg, start, 0.0)
+    p = start.copy()
+    for k in range(300):  # along the legs, into the arcs
+        p = np.array([min(3000.0, 15.0 * k), max(0.0, 15.0 * k - 3000.0), -1000.0]) + [5.0, -5.0, 0.0]
+        a.update(p, [3.0, 4.0, 0.0])
+        py.update(p, np.array([3.0, 4.0, 0.0]))
+        if k in (100, 197, 205, 260):
+            s = a.state()
+            assert same_bits(s, guidance_state_array(py.get_state(), 3))
+            b = CGuidance(lib, wp, cfg, np.zeros(3), 1.0)
+            assert b.set_state(s) == (0, "")
+            for q in (p, p + [40.0, 60.0, 0.0], p + [200.0, 400.0, 0.0]):
+                a2 = CGuidance(lib, wp, cfg, np.zeros(3), 1.0)
+                a2.set_state(s)
+                a2.update(q)
+                b.update(q)
+                assert same_bits(a2.state(), b.state()) and a2.commands(q, [75, 0, 0], 0.1) == b.commands(
+                    q, [75, 0, 0], 0.1
+                )
+    s = a.state()
+    for i, bad, words in [
+        (0, 4.0, "index = 4; allowed: an integer from 0 to the number of waypoints"),
+        (0, 1.5, "index = 1.5"),
+        (7, 0.5, "complete = 0.5; allowed: 0 or 1"),
+        (3, math.nan, "start[2] = nan; allowed: a finite number"),
+        (19, 5.0, "waypoint count = 5; allowed: the guidance's own waypoint count"),
+    ]:
+        t = s.copy()
+        t[i] = bad
+        rc, msg = a.set_state(t)
+        assert rc == -1 and msg.startswith("guidance state: ") and words in msg, msg
+        assert same_bits(a.state(), s)
+    t = s.copy()
+    t[10], t[13] = 1.0, -2.0
+    assert a.set_state(t) == (-1, "guidance state: arc.radius = -2; allowed: > 0")
+    msg = ctypes.create_string_buffer(MSG)
+    buf = (ctypes.c_double * (OPAQUE // 8))()
+    too_many = np.zeros((17, 3))
+    rc = lib.guidance_init(buf, _ptr(too_many), 17, c_guid_cfg(cfg), _ptr(start), 0.0, None, msg, MSG)
+    assert rc == -1 and msg.value.decode() == "guidance: 17 waypoints; allowed 0 .. 16"
+
+
+# --- the glitch fuzz: gate, measurement checks, protection, guidance --------------------------------
+
+
+@pytest.fixture(scope="module")
+def fuzz_record():
+    """The Python controller's gate, measurement checks, protections and guidance in a glitch-fuzzed
+    closed-loop flight (tests/glitch_fuzz.py, 50 bursts, head-on intruders), recorded call by call."""
+    mp = pytest.MonkeyPatch()
+    rec = {"problem": [], "check": [], "protect": [], "gates": [], "prots": []}
+    orig_problem = controller_mod.measurement_problem
+
+    def problem(x):
+        out = orig_problem(x)
+        rec["problem"].append((np.array(x, float), out))
+        return out
+
+    mp.setattr(controller_mod, "measurement_problem", problem)
+    orig_check = gate_mod.MeasurementGate.check
+    orig_cmd = prot_mod.EnvelopeProtection.command
+
+    def check(self, t, x):
+        out = orig_check(self, t, x)
+        rec["check"].append((self, float(t), np.array(x, float), out, gate_state_array(self.get_state())))
+        return out
+
+    def command(self, x, u, wind_n, d_hat):
+        out = orig_cmd(self, x, u, wind_n, d_hat)
+        w = None if wind_n is None else np.array(wind_n, float)
+        rec["protect"].append((self, np.array(x, float), np.array(u, float), w, np.array(d_hat, float), out))
+        return out
+
+    mp.setattr(gate_mod.MeasurementGate, "check", check)
+    mp.setattr(prot_mod.EnvelopeProtection, "command", command)
+    guid = _Recorder(mp)
+    try:
+        gf.fly(gf.LibraryDriver, 50, 21)
+    finally:
+        mp.undo()
+    rec["guidance"] = guid
+    return rec
+
+
+def test_measurement_problem_on_the_glitch_set(lib, fuzz_record) -> None:
+    """measurement_problem on every measurement of the fuzzed flight and on 3000 glitches drawn by
+    glitch_fuzz.draw_glitch: the same verdict and message text."""
+    rng = np.random.default_rng(5)
+    cases = [x for x, _ in fuzz_record["problem"]]
+    base = np.zeros(N_X)
+    base[2], base[3] = -1000.0, 75.0
+    for _ in range(3000):
+        x = base + rng.normal(size=N_X) * 0.1
+        gf.draw_glitch(rng)(x, np.zeros((8, 9)))
+        cases.append(x)
+    kinds = set()
+    for x in cases:
+        py = gate_mod.measurement_problem(x)
+        assert c_measurement_problem(lib, x) == py
+        kinds.add(None if py is None else py.split(" input")[0] + (" theta" if "singular" in py else ""))
+    assert kinds == {None, "non-finite", "out-of-envelope", "out-of-envelope theta"}
+    assert sum(p is not None for _, p in fuzz_record["problem"]) > 20
+
+
+def test_gate_verdicts_messages_and_state_in_the_fuzzed_flight(lib, fuzz_record) -> None:
+    """The C gate, fed the measurements the Python gate judged in the fuzzed flight, gives the same
+    verdicts and messages and holds the same state after each; every state round-trips."""
+    gates = {}
+    verdicts = {"accept": 0, "reject": 0, "jump": 0}
+    for g, t, x, out, state_after in fuzz_record["check"]:
+        if id(g) not in gates:
+            gates[id(g)] = CGate(lib, g.max_hold)
+        c = gates[id(g)]
+        assert c.check(t, x) == out, (t, out)
+        assert same_bits(c.state(), state_after)
+        verdicts[out[0]] += 1
+        fresh = CGate(lib, g.max_hold)
+        assert fresh.set_state(c.state()) == (0, "") and same_bits(fresh.state(), state_after)
+    # (no hold outlasts the gate's 9 samples here: test_gate_on_random_jumps has the jumps)
+    assert verdicts["accept"] > 400 and verdicts["reject"] > 20, verdicts
+
+
+def test_gate_on_random_jumps(lib) -> None:
+    """A gate fed random flights with random jumps of every component (attitude, rates, velocity,
+    position; times forward, equal and backward): the same verdicts, messages and states."""
+    rng = np.random.default_rng(6)
+    py, c = gate_mod.MeasurementGate(P, 9), CGate(lib, 9)
+    x = np.zeros(N_X)
+    x[2], x[3] = -1000.0, 75.0
+    t = 0.0
+    seen = set()
+    for k in range(4000):
+        t += float(rng.choice([0.1, 0.1, 0.1, 0.0, -0.1, 0.7]))
+        x = x.copy()
+        x[:3] += 7.5 * rng.normal(size=3)
+        x[3:6] += rng.normal(size=3)
+        x[6:9] = np.clip(x[6:9] + 0.03 * rng.normal(size=3), [-3.1, -1.5, -6.2], [3.1, 1.5, 6.2])
+        x[9:] = 0.5 * rng.normal(size=3)
+        meas = x.copy()
+        if rng.random() < 0.15:
+            sl = [slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)][int(rng.integers(0, 4))]
+            meas[sl] += rng.normal(size=3) * [500.0, 40.0, 1.0, 5.0][sl.start // 3]
+            meas[6:9] = np.clip(meas[6:9], [-3.1, -1.5, -6.2], [3.1, 1.5, 6.2])
+        out = py.check(t, meas)
+        assert c.check(t, meas) == out, (k, out)
+        assert same_bits(c.state(), gate_state_array(py.get_state()))
+        seen.add(out[0] + ":" + out[1].split(" ")[0])
+    assert {"accept:", "reject:attitude", "reject:NED", "reject:position", "jump:NED"} <= seen, seen
+    assert any(s.startswith("reject:omega_b") for s in seen), seen
+    s = c.state()
+    for i, bad, text in [
+        (18, 10.0, "gate state: held = 10; allowed: an integer from 0 to the gate's max_hold"),
+        (17, 2.0, "gate state: trusted = 2; allowed: 0 or 1"),
+        (5, math.inf, "gate state: ref_x[4] = inf; allowed: a finite number"),
+    ]:
+        t_ = s.copy()
+        t_[i] = bad
+        assert c.set_state(t_) == (-1, text)
+        assert same_bits(c.state(), s)
+    lib.gate_reset(c.buf)
+    py.reset()
+    assert same_bits(c.state(), gate_state_array(py.get_state()))
+
+
+def test_plan_violation(lib) -> None:
+    """gate_plan_violation against MeasurementGate.plan_violation on random plans that keep their
+    model, and on ones broken in one component: the same verdict and message."""
+    rng = np.random.default_rng(7)
+    py = gate_mod.MeasurementGate(P, 9)
+    c = CGate(lib, 9)
+    n, m = 30, 11
+    names = set()
+    for trial in range(200):
+        Ad = np.eye(12) + 0.05 * rng.normal(size=(n, 12, 12))
+        Bd = 0.05 * rng.normal(size=(n, 12, 6))
+        e = rng.normal(size=(n, 12))
+        U = rng.normal(size=(n, 6))
+        X = np.empty((n + 1, 12))
+        X[0] = rng.normal(size=12) * 100
+        for k in range(n):
+            X[k + 1] = Ad[k] @ X[k] + Bd[k] @ U[k] + e[k]
+        if trial % 2:
+            X[int(rng.integers(1, m + 1)), int(rng.integers(0, 12))] += float(rng.choice([-1, 1]) * rng.uniform(3, 30))
+        want = py.plan_violation(Ad, Bd, e, X, U, m)
+        msg = ctypes.create_string_buffer(MSG)
+        got = lib.gate_plan_violation(c.buf, *(_ptr(np.ascontiguousarray(a)) for a in (Ad, Bd, e, X, U)), m, msg, MSG)
+        assert (msg.value.decode() if got else None) == want
+        if want:
+            names.add(want.split(" in ")[1].split(" ")[0])
+    assert len(names) >= 8  # breaks found in most components
+
+
+def test_protection_in_the_fuzzed_flight_and_on_random_inputs(lib, fuzz_record) -> None:
+    """EnvelopeProtection.command: the protected command and the active protections, bit for bit, on
+    every call of the fuzzed flight and on 6000 random states, commands, winds and disturbances
+    (including states beyond the limits, where the recovery bands decide)."""
+    prots = {}
+    active_seen: set = set()
+    for p, x, u, w, d, out in fuzz_record["protect"]:
+        if id(p) not in prots:
+            prots[id(p)] = CProtection(lib, p.airframe, p.limits, p.Ts)
+        got_u, got_a = prots[id(p)].command(x, u, w, d)
+        assert same_bits(got_u, out.u) and got_a == out.active
+        active_seen |= set(got_a)
+    assert len(fuzz_record["protect"]) > 400 and {"bank", "pitch"} <= active_seen, active_seen
+    rng = np.random.default_rng(8)
+    limits = settings_mod.Limits(
+        speed_min=55.0,
+        speed_max=95.0,
+        bank_max=0.8,
+        pitch_max=0.5,
+        climb_angle_max=0.2,
+        stall_speed=35.0,
+        stall_margin=1.2,
+        vs_climb_max=8.0,
+        vs_descent_max=8.0,
+    )
+    py = prot_mod.EnvelopeProtection(P, limits, 0.1)
+    c = CProtection(lib, P, limits, 0.1)
+    orders = set()
+    for k in range(6000):
+        x = np.zeros(N_X)
+        x[3:6] = [rng.uniform(40, 110), rng.normal() * 5, rng.normal() * 5]
+        x[6] = rng.uniform(-1.0, 1.0) if k % 4 else rng.uniform(-3.1, 3.1)
+        x[7] = rng.uniform(-0.65, 0.65) if k % 5 else rng.uniform(-1.5, 1.5)
+        x[8] = rng.uniform(-6, 6)
+        x[9:] = rng.normal(size=3) * [0.6, 0.4, 0.3]
+        u = rng.uniform(P.u_min * 1.3, P.u_max * 1.3)
+        w = None if k % 3 == 0 else rng.normal(size=3) * [15, 15, 2]
+        d = rng.normal(size=6) * 0.05 * (P.u_max - P.u_min)
+        want = py.command(x, u, w, d)
+        got_u, got_a = c.command(x, u, w, d)
+        assert same_bits(got_u, want.u) and got_a == want.active, (k, got_a, want.active)
+        orders.add(got_a)
+    assert {"airspeed", "vs", "bank", "pitch"} <= set().union(*orders)
+    assert ("vs", "airspeed") in {o[-2:] for o in orders if len(o) >= 2} or any(
+        o.index("vs") < o.index("airspeed") for o in orders if "vs" in o and "airspeed" in o
+    )
+
+
+def test_envelope_bounds(lib) -> None:
+    """envelope_bounds with and without the body-x wind: bit for bit."""
+    rng = np.random.default_rng(9)
+    for k in range(50):
+        lim = settings_mod.Limits(*rng.uniform(1, 100, 9).tolist())
+        n = int(rng.integers(1, 40))
+        wbx = None if k % 2 else rng.normal(size=n) * 10
+        lo, hi = np.empty((n, 4)), np.empty((n, 4))
+        lib.envelope_bounds(c_limits(lim), n, None if wbx is None else _ptr(wbx), _ptr(lo), _ptr(hi))
+        want = prot_mod.envelope_bounds(lim, n, wbx)
+        assert same_bits(lo, want[0]) and same_bits(hi, want[1])
+
+
+def test_body_wind_and_wind_problem(lib) -> None:
+    """body_wind on random attitudes and winds; wind_problem's verdicts and messages on good, non-finite
+    and out-of-range winds."""
+    rng = np.random.default_rng(10)
+    for _ in range(50):
+        k = int(rng.integers(1, 40))
+        eul = np.ascontiguousarray(rng.uniform(-4, 4, (k, 3)))
+        w = rng.normal(size=3) * 20
+        out = np.empty((k, 3))
+        lib.body_wind(_ptr(eul), k, _ptr(w), _ptr(out))
+        assert same_bits(out, wind_mod.body_wind(eul, w))
+    cases = [rng.normal(size=3) * 10.0 ** rng.uniform(0, 3) for _ in range(300)]
+    cases += [np.array(v) for v in ([1.0, math.nan, 0.0], [math.inf, 0, 0], [-0.0, 150.0, -150.0], [0, 0, 150.0001])]
+    cases += [np.array([1.0, 2.0]), np.array([1.0, 2.0, 3.0, 4.0])]
+    verdicts = set()
+    for w in cases:
+        want = wind_mod.wind_problem(w)
+        assert c_wind_problem(lib, w) == want
+        verdicts.add(None if want is None else want.split(" m/s is ")[1][:6])
+    assert verdicts == {None, "not th", "beyond"}
