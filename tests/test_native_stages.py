@@ -898,3 +898,43 @@ def test_body_wind_and_wind_problem(lib) -> None:
         assert c_wind_problem(lib, w) == want
         verdicts.add(None if want is None else want.split(" m/s is ")[1][:6])
     assert verdicts == {None, "not th", "beyond"}
+
+
+def test_protection_in_a_closed_loop_at_a_tight_envelope(lib, monkeypatch) -> None:
+    """The mission in wind flown at a tight envelope (bank 0.3 rad, pitch 0.06 rad, airspeed 73 to 77 m/s,
+    vertical speed 0.8 m/s), where the command layer cuts the plan's commands and some solves fail into
+    the recovery law: every protected command and active list of the Python, bit for bit in C."""
+    calls = []
+    orig = prot_mod.EnvelopeProtection.command
+
+    def command(self, x, u, wind_n, d_hat):
+        out = orig(self, x, u, wind_n, d_hat)
+        calls.append((self, *(None if a is None else np.array(a, float) for a in (x, u, wind_n, d_hat)), out))
+        return out
+
+    monkeypatch.setattr(prot_mod.EnvelopeProtection, "command", command)
+    wps = [(800.0, 0.0, -1000.0), (800.0, 1200.0, -1000.0), (1100.0, 1500.0, -1030.0)]
+    params = _mission_params(wps, [False] * 3)
+    params.update(
+        bank_max=0.3, pitch_max=0.06, speed_min=73.0, speed_max=77.0, stall_speed=30.0, vs_climb_max=0.8,
+        vs_descent_max=0.8,
+    )  # fmt: skip
+    wind = np.array([9.0, -12.0, 0.0])
+    ctrl = build_controller(params)
+    x0 = np.zeros(N_X)
+    x0[2], x0[3] = -1000.0, 75.0
+    plant = RigidBodyPlant(P, x0, wind_n=wind)
+    statuses = set()
+    for k in range(300):
+        r = ctrl.step(k * 0.1, plant.x, np.zeros((8, 9)), wind)
+        plant.step(r.u, 0.1)
+        statuses.add(int(r.status))
+    c = CProtection(lib, ctrl.protection.airframe, ctrl.protection.limits, ctrl.protection.Ts)
+    active = set()
+    for p, x, u, w, d, out in calls:
+        assert p is ctrl.protection
+        got_u, got_a = c.command(x, u, w, d)
+        assert same_bits(got_u, out.u) and got_a == out.active
+        active |= set(got_a)
+    assert len(calls) == 300 and {"airspeed", "bank", "pitch"} <= active, active
+    assert {0, 3} <= statuses  # solved samples and the recovery law, both protected
