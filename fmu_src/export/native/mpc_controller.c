@@ -506,7 +506,8 @@ static int plan_shifted(const MpcController *c, const double x0[12], double (*X)
     double p0[3] = {X[0][0], X[0][1], X[0][2]};
     for (int k = 0; k <= N; ++k)
         for (int d = 0; d < 3; ++d) X[k][d] -= p0[d];
-    double turns = 2 * M_PI * rint((x0[8] - X[0][8]) / (2 * M_PI));
+    const double pi = 3.141592653589793; /* np.pi */
+    double turns = 2 * pi * rint((x0[8] - X[0][8]) / (2 * pi));
     for (int k = 0; k <= N; ++k) X[k][8] += turns;
     memcpy(X[0], x0, sizeof X[0]);
     return 1;
