@@ -32,7 +32,7 @@ from fmu_src.fmi.variables import CONTROLLER_VARIABLES, by_causality
 from fmu_src.mpc.settings import ConfigError
 from orchestrator.master import components, run
 from orchestrator.metrics import run_metrics
-from orchestrator.scenario import load_scenario, parse_scenario
+from orchestrator.scenario import load_scenario
 from plant.state import INPUT_NAMES
 
 #: Replayed scenarios and how long: each up to just past its closest approach, s.
@@ -68,7 +68,11 @@ def _shortened(name: str, stop: float):
 def recorded(fmus: dict[str, Path]) -> dict[str, dict]:
     """Per replayed scenario: the pythonfmu controller's parameters, and per doStep its time, step, inputs, outputs."""
     out: dict[str, dict] = {}
-    init, set_inputs, do_step = components.FmuComponent.__init__, components.FmuComponent.set_inputs, components.FmuComponent.do_step
+    init, set_inputs, do_step = (
+        components.FmuComponent.__init__,
+        components.FmuComponent.set_inputs,
+        components.FmuComponent.do_step,
+    )
     log: dict = {}
 
     def rec_init(self, fmu_path, instance_name, parameters, table):  # noqa: ANN001, ANN202
@@ -112,24 +116,33 @@ class Native:
         self.messages: list[tuple[int, str]] = []
         from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
+        _LAST_LOG[0] = self.messages  # also when the constructor raises
+
         def logger(env, instance, status, category, message):  # noqa: ANN001, ANN202
             self.messages.append((int(status), message.decode()))
 
         self._cb = fmi2CallbackFunctions()
         self._cb.logger = fmi2CallbackLoggerTYPE(logger)
-        from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, calloc, free
+        from fmpy.fmi2 import calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, free
 
         self._cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         self.s = FMU2Slave(
-            guid=md.guid, unzipDirectory=_unzipped(fmu), modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name
+            guid=md.guid,
+            unzipDirectory=_unzipped(fmu),
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=name,
         )
         self.s.instantiate(callbacks=self._cb, loggingOn=True)
-        self.s.setupExperiment(startTime=0.0)
-        self.s.enterInitializationMode()
-        for n, value in params.items():
-            self.set(n, value)
-        self.s.exitInitializationMode()
+        try:
+            self.s.setupExperiment(startTime=0.0)
+            self.s.enterInitializationMode()
+            for n, value in params.items():
+                self.set(n, value)
+            self.s.exitInitializationMode()
+        except FMICallException:
+            self.s.freeInstance()
+            raise
 
     def set(self, name: str, value: float) -> None:
         typ = TYPES[name]
@@ -159,6 +172,8 @@ class Native:
 
 
 _UNZIPPED: dict[Path, str] = {}
+#: The log of the last native instance made (a list of (status, message)).
+_LAST_LOG: list[list[tuple[int, str]]] = [[]]
 
 
 def _unzipped(fmu: Path) -> str:
@@ -187,3 +202,125 @@ def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict
     print(f"{name}: {len(rec['steps'])} samples, largest relative command difference {worst:.3g}, statuses {statuses}")
     assert worst <= COMMAND_TOLERANCE
     assert len(rec["steps"]) >= 0.99 * REPLAYS[name] / 0.1
+
+
+def _positions(result) -> list[np.ndarray]:  # noqa: ANN001 - orchestrator.master.RunResult
+    return [np.stack([a.signal(f"p_n_{c}") for c in "xyz"], axis=1) for a in result.aircraft]
+
+
+def test_closed_loop_of_both_native_fmus_flies_the_default_scenario_as_pythonfmu(
+    fmus: dict[str, Path], native: dict[str, Path]
+) -> None:
+    """Within 1 m of the pythonfmu run over the first 130 s of the default scenario (measured: 2e-10 m)."""
+    sc = _shortened("default", DEFAULT_STOP)
+    py = run(sc, fmus["controller"], fmus["plant"], progress=False)
+    nat = run(_shortened("default", DEFAULT_STOP), native["controller"], native["plant"], progress=False)
+    (p_py,), (p_nat,) = _positions(py), _positions(nat)
+    assert p_py.shape == p_nat.shape and p_py.shape[0] >= DEFAULT_STOP / 0.1
+    gap = float(np.max(np.linalg.norm(p_py - p_nat, axis=1)))
+    print(f"default, {DEFAULT_STOP:g} s: largest position difference {gap:.3g} m")
+    assert gap <= 1.0
+    m = run_metrics(nat)["aircraft"]["uav1"]
+    assert m["solver_failures"] == 0 and m["waypoints_reached"] >= 1
+
+
+def test_native_pair_keeps_the_safety_distance_head_on(native: dict[str, Path]) -> None:
+    result = run(load_scenario("head_on"), native["controller"], native["plant"], progress=False)
+    pairs = [p for p in run_metrics(result)["pairs"] if p["kind"] == "intruder"]
+    assert pairs and all(not p["loss_of_separation"] and p["min_keepout_excess"] >= 0.0 for p in pairs), pairs
+    assert min(p["min_separation"] for p in pairs) >= result.scenario.simulation.safety_distance
+    status = result.aircraft[0].signal("status")
+    assert set(np.unique(status[1:])) <= {0.0, 1.0}  # solved in every sample
+
+
+def _python_message(params: dict) -> str:
+    with pytest.raises(ConfigError) as e:
+        controller_config(params)
+    return f"invalid parameter: {e.value}"
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"speed_cmd": 120.0},  # outside the speed band
+        {"speed_min": 30.0},  # below the stall margin at the bank limit
+        {"wp_count": 2, "wp00_n_x": 1000.0, "wp01_n_x": 1000.5},  # consecutive waypoints less than 1 m apart
+        {"F_x_min": 900.0},  # an inconsistent airframe
+    ],
+)
+def test_bad_parameters_give_fmi2error_with_the_python_message(native: dict[str, Path], params: dict) -> None:
+    expected = _python_message(params)
+    with pytest.raises(FMICallException) as e:
+        Native(native["controller"], params)
+    assert e.value.status == 3  # fmi2Error
+    messages = [m for _, m in _LAST_LOG[0]]
+    assert any(m == expected for m in messages), (expected, messages)
+
+
+def test_a_horizon_other_than_the_generated_one_is_refused(native: dict[str, Path]) -> None:
+    with pytest.raises(FMICallException):
+        Native(native["controller"], {"horizon_steps": 40})
+    assert any(
+        "horizon_steps = 40: this native FMU's QP solver was generated for horizon_steps = 30" in m
+        for _, m in _LAST_LOG[0]
+    )
+
+
+def test_fmu_state_round_trip_is_bit_identical_and_instances_are_independent(
+    native: dict[str, Path], recorded: dict
+) -> None:
+    """A serialised state restored into a new instance replays bit for bit; two interleaved instances
+    give what each gives alone."""
+    rec = recorded["b1"]
+    steps = rec["steps"][250:330]  # the balloon encounter: plan, duals, estimator, gate all in use
+    a = Native(native["controller"], rec["params"], "a")
+    for t, h, inputs, _ in rec["steps"][:250]:
+        a.step(t, h, inputs)
+    state = a.s.getFMUstate()
+    blob = a.s.serializeFMUstate(state)
+    first = [a.step(t, h, inputs) for t, h, inputs, _ in steps]
+    b = Native(native["controller"], rec["params"], "b")
+    b.s.setFMUstate(b.s.deSerializeFMUstate(blob))
+    other = Native(native["controller"], recorded["head_on"]["params"], "other")  # interleaved, another scenario
+    again = []
+    for (t, h, inputs, _), (t2, h2, inputs2, _) in zip(steps, recorded["head_on"]["steps"]):
+        again.append(b.step(t, h, inputs))
+        other.step(t2, h2, inputs2)
+    timing = [OUTPUTS.index("qp_solve_time"), OUTPUTS.index("step_time")]
+    keep = [i for i in range(len(OUTPUTS)) if i not in timing]
+    for x, y in zip(first, again):
+        assert np.array_equal(x[keep], y[keep])
+    assert any(o[OUTPUTS.index("avoidance_active")] for o in first)  # the keep-out rows are in the replay
+    fresh = Native(native["controller"], rec["params"], "fresh")  # without the state the replay differs
+    t, h, inputs, _ = steps[0]
+    assert not np.array_equal(fresh.step(t, h, inputs)[keep], first[0][keep])
+    fresh.free()
+    # the same state into the same instance, after it went on: the same replay again
+    a.s.setFMUstate(state)
+    assert all(np.array_equal(a.step(t, h, inputs)[keep], x[keep]) for (t, h, inputs, _), x in zip(steps[:20], first))
+    for c in (a, b, other):
+        c.free()
+
+
+def test_binary_needs_only_libc_and_libm_and_names_no_build_path(native: dict[str, Path]) -> None:
+    fmu = native["controller"]
+    assert validate_fmu(str(fmu)) == []
+    with zipfile.ZipFile(fmu) as z:
+        names = z.namelist()
+        binary = z.read("binaries/linux64/UavMpcController.so")
+        blobs = {n: z.read(n) for n in names}
+    assert any(n.startswith("sources/") and n.endswith("osqp_instance.c") for n in names)
+    readelf = shutil.which("readelf")
+    if readelf is None:
+        pytest.skip("no readelf")
+    tmp = Path(_unzipped(fmu)) / "binaries" / "linux64" / "UavMpcController.so"
+    assert tmp.read_bytes() == binary
+    out = subprocess.run([readelf, "-d", str(tmp)], capture_output=True, text=True, check=True).stdout
+    needed = sorted(line.split("[")[1].split("]")[0] for line in out.splitlines() if "(NEEDED)" in line)
+    assert needed == ["libc.so.6", "libm.so.6"], needed
+    import sys
+
+    here = str(Path(__file__).resolve().parents[1])
+    for needle in {here, sys.prefix, sys.base_prefix, str(Path.home()), "libpython"}:
+        hits = [n for n, b in blobs.items() if needle.encode() in b]
+        assert not hits, (needle, hits)
