@@ -1,9 +1,10 @@
 """The native controller FMU (``--backend native``) against the pythonfmu one: the same commands, the FMI behaviour.
 
 Both native FMUs are built once for the module. The pythonfmu controller's inputs and outputs
-are recorded from fmpy-master runs of the pythonfmu FMUs (B1 and two suite scenarios, head-on
-and crossing, each up to just past its closest approach); the native controller is given the
-same input sequence sample by sample and must give the same commands. What can make them
+are recorded from fmpy-master runs of the pythonfmu FMUs (B1, and two suite scenarios: head-on up
+to just past its closest approach, and the default mission's first 100 s); the native controller is given the
+to just past its closest approach, and the default mission's first 100 s); the native controller is given
+the
 differ: where numpy hands a product to its BLAS (``Ad_0 x_0``, the plan shift, ``Bd d_hat``, the
 network's layers) the C sums in index order, a rounding apart (measured: the commands agree to
 about 1e-11 relative); OSQP's iterations then agree. Then closed loops through both native
@@ -35,12 +36,14 @@ from orchestrator.metrics import run_metrics
 from orchestrator.scenario import load_scenario
 from plant.state import INPUT_NAMES
 
-#: Replayed scenarios and how long: each up to just past its closest approach, s.
-REPLAYS = {"b1": 70.0, "head_on": 65.0, "crossing_right": 65.0}
+#: Replayed encounter scenarios and how long, s: B1 past the balloon (30 s) and the crossing intruder (48 s),
+#: head_on past its closest approach (60 s). The default scenario's recorded run is replayed too.
+REPLAYS = {"b1": 52.0, "head_on": 62.0}
 #: Commands agree within this, relative to max(1, |u|) (measured: about 1e-11).
 COMMAND_TOLERANCE = 1e-8
-#: The default scenario's closed loop is compared over its first half (the first turn and the climb).
-DEFAULT_STOP = 130.0
+#: The default scenario's closed loop is compared over its first 100 s (the first leg, the first turn, the
+#: start of the climb): the pythonfmu run of the whole 260 s would take half of these tests' time budget.
+DEFAULT_STOP = 100.0
 
 INPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "input")]
 OUTPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "output")]
@@ -64,24 +67,17 @@ def _shortened(name: str, stop: float):
     return dataclasses.replace(sc, simulation=dataclasses.replace(sc.simulation, stop_time=stop))
 
 
-@pytest.fixture(scope="module")
-def recorded(fmus: dict[str, Path]) -> dict[str, dict]:
-    """Per replayed scenario: the pythonfmu controller's parameters, and per doStep its time, step, inputs, outputs."""
-    out: dict[str, dict] = {}
-    init, set_inputs, do_step = (
-        components.FmuComponent.__init__,
-        components.FmuComponent.set_inputs,
-        components.FmuComponent.do_step,
-    )
+def _recorded_run(fmus: dict[str, Path], name: str, stop: float):  # noqa: ANN202 - (record, RunResult)
+    """A pythonfmu run of ``name`` up to ``stop`` s, and its controller's parameters and, per doStep, time,
+    step, inputs and outputs (recorded around the master's component calls)."""
+    cls = components.FmuComponent
+    init, set_inputs, do_step = cls.__init__, cls.set_inputs, cls.do_step
     log: dict = {}
 
     def rec_init(self, fmu_path, instance_name, parameters, table):  # noqa: ANN001, ANN202
         init(self, fmu_path, instance_name, parameters, table)
         if table is CONTROLLER_VARIABLES:
-            log["params"] = dict(parameters)
-            log["values"] = {}
-            log["steps"] = []
-            log["self"] = self
+            log.update(params=dict(parameters), values={}, steps=[], self=self)
 
     def rec_set(self, names, values, t):  # noqa: ANN001, ANN202
         set_inputs(self, names, values, t)
@@ -93,24 +89,32 @@ def recorded(fmus: dict[str, Path]) -> dict[str, dict]:
         if log.get("self") is self:
             log["steps"].append((t, h, [log["values"][n] for n in INPUTS], self.get_outputs(t)))
 
-    components.FmuComponent.__init__ = rec_init
-    components.FmuComponent.set_inputs = rec_set
-    components.FmuComponent.do_step = rec_step
+    cls.__init__, cls.set_inputs, cls.do_step = rec_init, rec_set, rec_step
     try:
-        for name, stop in REPLAYS.items():
-            log.clear()
-            run(_shortened(name, stop), fmus["controller"], fmus["plant"], progress=False)
-            out[name] = {"params": log["params"], "steps": log["steps"]}
+        result = run(_shortened(name, stop), fmus["controller"], fmus["plant"], progress=False)
     finally:
-        components.FmuComponent.__init__, components.FmuComponent.set_inputs = init, set_inputs
-        components.FmuComponent.do_step = do_step
+        cls.__init__, cls.set_inputs, cls.do_step = init, set_inputs, do_step
+    return {"params": log["params"], "steps": log["steps"]}, result
+
+
+@pytest.fixture(scope="module")
+def default_run(fmus: dict[str, Path]) -> tuple:
+    """The pythonfmu run of the default scenario's first :data:`DEFAULT_STOP` s, recorded."""
+    return _recorded_run(fmus, "default", DEFAULT_STOP)
+
+
+@pytest.fixture(scope="module")
+def recorded(fmus: dict[str, Path], default_run: tuple) -> dict[str, dict]:
+    """Per replayed scenario: the pythonfmu controller's parameters, and per doStep its time, step, inputs, outputs."""
+    out = {name: _recorded_run(fmus, name, stop)[0] for name, stop in REPLAYS.items()}
+    out["default"] = default_run[0]
     return out
 
 
 class Native:
     """One native controller instance through fmpy, with its log."""
 
-    def __init__(self, fmu: Path, params: dict, name: str = "native") -> None:
+    def __init__(self, fmu: Path, params: dict, name: str = "native", start: float = 0.0) -> None:
         md = read_model_description(str(fmu))
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.messages: list[tuple[int, str]] = []
@@ -135,7 +139,7 @@ class Native:
         )
         self.s.instantiate(callbacks=self._cb, loggingOn=True)
         try:
-            self.s.setupExperiment(startTime=0.0)
+            self.s.setupExperiment(startTime=start)
             self.s.enterInitializationMode()
             for n, value in params.items():
                 self.set(n, value)
@@ -186,7 +190,7 @@ CMD = [OUTPUTS.index(n) for n in INPUT_NAMES]
 STATUS = OUTPUTS.index("status")
 
 
-@pytest.mark.parametrize("name", list(REPLAYS))
+@pytest.mark.parametrize("name", [*REPLAYS, "default"])
 def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict, name: str) -> None:
     rec = recorded[name]
     c = Native(native["controller"], rec["params"])
@@ -201,7 +205,9 @@ def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict
     c.free()
     print(f"{name}: {len(rec['steps'])} samples, largest relative command difference {worst:.3g}, statuses {statuses}")
     assert worst <= COMMAND_TOLERANCE
-    assert len(rec["steps"]) >= 0.99 * REPLAYS[name] / 0.1
+    assert len(rec["steps"]) >= 0.99 * REPLAYS.get(name, DEFAULT_STOP) / 0.1
+    if name in REPLAYS:  # an encounter was flown: the keep-out rows shaped the plans
+        assert any(py_out[OUTPUTS.index("avoidance_active")] for *_, py_out in rec["steps"])
 
 
 def _positions(result) -> list[np.ndarray]:  # noqa: ANN001 - orchestrator.master.RunResult
@@ -209,11 +215,10 @@ def _positions(result) -> list[np.ndarray]:  # noqa: ANN001 - orchestrator.maste
 
 
 def test_closed_loop_of_both_native_fmus_flies_the_default_scenario_as_pythonfmu(
-    fmus: dict[str, Path], native: dict[str, Path]
+    default_run: tuple, native: dict[str, Path]
 ) -> None:
-    """Within 1 m of the pythonfmu run over the first 130 s of the default scenario (measured: 2e-10 m)."""
-    sc = _shortened("default", DEFAULT_STOP)
-    py = run(sc, fmus["controller"], fmus["plant"], progress=False)
+    """Within 1 m of the pythonfmu run over the first 100 s of the default scenario (measured: 7e-11 m)."""
+    py = default_run[1]
     nat = run(_shortened("default", DEFAULT_STOP), native["controller"], native["plant"], progress=False)
     (p_py,), (p_nat,) = _positions(py), _positions(nat)
     assert p_py.shape == p_nat.shape and p_py.shape[0] >= DEFAULT_STOP / 0.1
@@ -291,8 +296,8 @@ def test_fmu_state_round_trip_is_bit_identical_and_instances_are_independent(
     for x, y in zip(first, again):
         assert np.array_equal(x[keep], y[keep])
     assert any(o[OUTPUTS.index("avoidance_active")] for o in first)  # the keep-out rows are in the replay
-    fresh = Native(native["controller"], rec["params"], "fresh")  # without the state the replay differs
     t, h, inputs, _ = steps[0]
+    fresh = Native(native["controller"], rec["params"], "fresh", start=t)  # without the state the replay differs
     assert not np.array_equal(fresh.step(t, h, inputs)[keep], first[0][keep])
     fresh.free()
     # the same state into the same instance, after it went on: the same replay again
