@@ -1,14 +1,14 @@
 """The native controller FMU (``--backend native``) against the pythonfmu one: the same commands, the FMI behaviour.
 
 Both native FMUs are built once for the module. The pythonfmu controller's inputs and outputs
-are recorded from fmpy-master runs of the pythonfmu FMUs (B1, and two suite scenarios: head-on up
-to just past its closest approach, and the default mission's first 100 s); the native controller is given the
-to just past its closest approach, and the default mission's first 100 s); the native controller is given
-the
-differ: where numpy hands a product to its BLAS (``Ad_0 x_0``, the plan shift, ``Bd d_hat``, the
-network's layers) the C sums in index order, a rounding apart (measured: the commands agree to
-about 1e-11 relative); OSQP's iterations then agree. Then closed loops through both native
-FMUs, the FMI functions (parameters, states, instances) and the binary's dependencies.
+are recorded from fmpy-master runs of the pythonfmu FMUs (B1, and two suite scenarios: head-on
+up to just past its closest approach, and the default mission's first 100 s); the native
+controller is given the same input sequence sample by sample and must give the same commands.
+What can make them differ: where numpy hands a product to its BLAS (``Ad_0 x_0``, the plan
+shift, ``Bd d_hat``, the network's layers) the C sums in index order, a rounding apart
+(measured: the commands agree to 1e-11 .. 3e-9 relative); OSQP's iterations then agree. Then
+closed loops through both native FMUs, the FMI functions (parameters, states, instances) and
+the binary's dependencies.
 """
 
 from __future__ import annotations
