@@ -30,6 +30,7 @@ from fmu_src.export import find_c_compiler
 from fmu_src.export.native_build import build_native_fmus
 from fmu_src.fmi.config import controller_config
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES, by_causality
+from fmu_src.mpc.nn import load_default
 from fmu_src.mpc.settings import ConfigError
 from orchestrator.master import components, run
 from orchestrator.metrics import run_metrics
@@ -329,3 +330,43 @@ def test_binary_needs_only_libc_and_libm_and_names_no_build_path(native: dict[st
     for needle in {here, sys.prefix, sys.base_prefix, str(Path.home()), "libpython"}:
         hits = [n for n, b in blobs.items() if needle.encode() in b]
         assert not hits, (needle, hits)
+
+
+def test_prediction_model_2_network_commands_agree(native: dict[str, Path]) -> None:
+    """The residual network of the shipped weights (prediction_model = 2) in C: the Python controller
+    (the pythonfmu FMU's code) in the loop against a head-on intruder, the native one given the same inputs."""
+    from fmu_src.fmi.config import build_controller
+    from fmu_src.mpc.slots import MAX_OBSTACLES, slot_input_names
+    from plant.integrators import plant_from_parameters
+
+    params = {"prediction_model": 2}
+    ctrl = build_controller(params, load_default())  # the weights the pythonfmu FMU loads without --nn
+    c = Native(native["controller"], params)
+    plant = plant_from_parameters({"v_b_x_0": 75.0, "p_n_z_0": -1000.0})
+    slots = np.zeros((MAX_OBSTACLES, 9))
+    slots[0] = [1, 0, 2500.0, 30.0, -1000.0, -75.0, 0.0, 0.0, 0.0]
+    slot_values = dict.fromkeys(slot_input_names(), 0.0)
+    worst, active = 0.0, False
+    for k in range(60):
+        res = ctrl.step(0.1 * k, plant.x, slots)
+        slot_values.update(zip(slot_input_names(), slots.ravel().tolist()))
+        inputs = [dict(zip(INPUTS[:12], plant.x.tolist())).get(n, slot_values.get(n, 0.0)) for n in INPUTS]
+        out = c.step(0.1 * k, 0.1, inputs)
+        assert out[STATUS] == res.status
+        worst = max(worst, float(np.max(np.abs(out[CMD] - res.u) / np.maximum(1.0, np.abs(res.u)))))
+        active |= res.avoidance_active
+        plant.step(res.u, 0.1)
+        slots[0, 2] -= 7.5
+    c.free()
+    print(f"prediction_model 2: largest relative command difference {worst:.3g}")
+    assert active and worst <= COMMAND_TOLERANCE
+
+
+def test_prediction_model_1_needs_a_full_network(native: dict[str, Path]) -> None:
+    from fmu_src.fmi.config import build_controller
+
+    with pytest.raises(ConfigError) as e:
+        build_controller({"prediction_model": 1}, load_default())
+    with pytest.raises(FMICallException):
+        Native(native["controller"], {"prediction_model": 1})
+    assert any(m == f"invalid parameter: {e.value}" for _, m in _LAST_LOG[0]), _LAST_LOG[0]
