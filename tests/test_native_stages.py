@@ -579,7 +579,8 @@ def test_guidance_over_a_closed_loop_mission_in_wind(lib, monkeypatch) -> None:
 
 
 def _kinematic_flight(g, rng, steps: int, wind) -> None:
-    """A point mass that turns towards the guidance's heading command at 0.1 rad/s^... (rate-limited), in wind."""
+    """A point mass at the commanded airspeed in the wind, turning towards the guidance's heading command
+    by at most 0.15 rad and climbing by at most 3 m per 1 s step."""
     p = np.array(g.start, float)
     psi = float(rng.uniform(-math.pi, math.pi))
     V = g.cfg.speed_cmd
@@ -599,8 +600,18 @@ def _kinematic_flight(g, rng, steps: int, wind) -> None:
 
 def test_guidance_on_random_missions(lib, monkeypatch) -> None:
     """30 random missions (random legs from 50 m to 8 km, fly-over flags, winds, settings) flown by a
-    point mass under the guidance, with and without wind: the C guidance equal at every call."""
+    point mass under the guidance, with and without wind: the C guidance equal at every call, through
+    fly-by arcs, turns over 120 degrees, fly-overs, and fly-by turns begun far off the leg (intercepted
+    directly, without the arc)."""
     rec = _Recorder(monkeypatch)
+    arcs = {"entered": 0, "skipped": 0}  # the fly-by turns started on the arc, and those intercepted directly
+    orig_start_arc = guid_mod.WaypointGuidance._start_arc
+
+    def start_arc(self, i, t, e_line):
+        orig_start_arc(self, i, t, e_line)
+        arcs["entered" if self.arc is not None else "skipped"] += 1
+
+    monkeypatch.setattr(guid_mod.WaypointGuidance, "_start_arc", start_arc)
     rng = np.random.default_rng(3)
     for i in range(30):
         m = int(rng.integers(0, 7))
@@ -615,6 +626,25 @@ def test_guidance_on_random_missions(lib, monkeypatch) -> None:
         _kinematic_flight(g, rng, 150, wind)
     counts = _replay_guidance(lib, rec)
     assert counts["update"] == 30 * 150 and counts["arc"] > 100 and counts["switch"] > 30
+    assert arcs["entered"] >= 5 and arcs["skipped"] >= 5, arcs
+
+
+def test_hypot_is_pythons(lib) -> None:
+    """The guidance's hypot (seen as the wind speed it sizes the turns for) is CPython's math.hypot, bit
+    for bit, on 50,000 random winds from subnormal to 1e300 (libm's hypot differs in about 0.5 %)."""
+    rng = np.random.default_rng(11)
+    g = CGuidance(lib, np.zeros((0, 3)), _random_cfg(rng), np.zeros(3), 0.0)
+    w = rng.normal(size=(50000, 3)) * 10.0 ** rng.uniform(-310, 300, (50000, 1))
+    w[:50, 1] = 0.0
+    w[50:100] = [[0.0, -0.0, 0.0], [math.inf, 1.0, 0.0], [1.0, -math.inf, 0.0], [math.nan, 1.0, 0.0]] * 12 + [
+        [5e-324, 5e-324, 0.0],
+        [1.7e308, 1.7e308, 0.0],
+    ]
+    s = np.empty(GUID_STATE_LEN)
+    for row in w:
+        g.update(np.zeros(3), row)
+        lib.guidance_get_state(g.buf, _ptr(s))
+        assert same_bits(s[18], math.hypot(row[0], row[1])), row
 
 
 def test_guidance_state_round_trip_and_refusals(lib) -> None:

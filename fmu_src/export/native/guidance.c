@@ -12,51 +12,55 @@
 static double py_max(double a, double b) { return b > a ? b : a; }
 static double py_min(double a, double b) { return b < a ? b : a; }
 
-/* An error-free product a b = hi + lo. */
-static void two_product(double a, double b, double *hi, double *lo)
+/* Add x to the running sum *sum, keeping the rounding error in *err (|*sum| >= |x|). */
+static void add_exact(double *sum, double *err, double x)
 {
-    *hi = a * b;
-    *lo = fma(a, b, -*hi);
+    double old = *sum;
+    *sum += x;
+    *err += (old - *sum) + x;
 }
 
-/* Python's math.hypot(x, y) (CPython 3.11 mathmodule.c vector_norm for two coordinates), which
- * is correctly rounded where libm's hypot may differ in the last bit: the coordinates are scaled
- * by a power of two below the larger, squared and summed exactly as double-doubles with the
- * largest possible square 1.0 as the first term, then the square root is corrected once. */
+/* Python's math.hypot(x, y): CPython 3.11's vector_norm for two coordinates, which is correctly
+ * rounded where libm's hypot may differ in the last bit. The coordinates are scaled by a power of
+ * two to below 1, split in halves of 26 bits (Veltkamp), and their squares' parts summed exactly,
+ * each part with its own compensation, starting from 1.0 (the largest square) so that every
+ * addend is smaller than the sum; the square root of the sum is then corrected once. With a
+ * largest coordinate below 2^-1023 the scaling would overflow: a plain compensated sum of
+ * (x / max)^2 is used there, as in CPython. */
 static double py_hypot(double x, double y)
 {
-    double ax = fabs(x), ay = fabs(y);
-    if (isinf(ax) || isinf(ay)) return INFINITY;
-    if (isnan(ax) || isnan(ay)) return NAN;
-    double big = ay > ax ? ay : ax;
+    const double split = 134217729.0; /* 2^27 + 1 */
+    double v[2] = {fabs(x), fabs(y)};
+    if (isinf(v[0]) || isinf(v[1])) return INFINITY;
+    if (isnan(v[0]) || isnan(v[1])) return NAN;
+    double big = v[0] > v[1] ? v[0] : v[1];
     if (big == 0.0) return big;
     int e;
     frexp(big, &e);
-    if (e < -1023) { /* subnormal: scale up to normal numbers first */
-        const double tiny = 2.2250738585072014e-308;
-        return tiny * py_hypot(x / tiny, y / tiny);
+    double sum = 1.0, err1 = 0.0, err2 = 0.0, err3 = 0.0;
+    if (e < -1023) {
+        for (int i = 0; i < 2; ++i) {
+            double q = v[i] / big;
+            add_exact(&sum, &err1, q * q);
+        }
+        return big * sqrt(sum - 1.0 + err1);
     }
     double scale = ldexp(1.0, -e);
-    double sum = 1.0, lo_prod = 0.0, lo_sum = 0.0;
-    const double v[2] = {x, y};
     for (int i = 0; i < 2; ++i) {
-        double s = v[i] * scale, hi, lo;
-        two_product(s, s, &hi, &lo);
-        double t = sum + hi; /* sum >= hi: the fast two-sum is exact */
-        lo_sum += (sum - t) + hi;
-        sum = t;
-        lo_prod += lo;
+        double s = v[i] * scale, t = s * split;
+        double hi = t - (t - s), lo = s - hi;
+        add_exact(&sum, &err1, hi * hi);
+        add_exact(&sum, &err2, 2.0 * hi * lo);
+        err3 += lo * lo;
     }
-    double h = sqrt(sum - 1.0 + (lo_prod + lo_sum));
-    double hi, lo;
-    two_product(-h, h, &hi, &lo);
-    double t = sum + hi;
-    lo_sum += (sum - t) + hi;
-    sum = t;
-    lo_prod += lo;
-    double r = sum - 1.0 + (lo_prod + lo_sum);
-    h += r / (2.0 * h);
-    return h / scale;
+    double h = sqrt(sum - 1.0 + (err1 + err2 + err3));
+    double t = h * split;
+    double hi = t - (t - h), lo = h - hi;
+    add_exact(&sum, &err1, -hi * hi);
+    add_exact(&sum, &err2, -2.0 * hi * lo);
+    add_exact(&sum, &err3, -lo * lo);
+    double r = sum - 1.0 + (err1 + err2 + err3);
+    return (h + r / (2.0 * h)) / scale;
 }
 
 /* Python's float modulo a % b (the sign of b). */
