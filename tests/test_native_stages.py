@@ -11,8 +11,8 @@ a mission in wind with fly-by, tight, fly-over and last-waypoint turns, and the 
 
 Tolerance: bit-identical (``==`` on every double, NaN equal to NaN, and equal message text)
 everywhere but inside the plan check (``gate_plan_violation``), whose stacked matrix products numpy
-hands to BLAS in an order of its own (measured: 1 in 3 entries differ in the last bit from a
-sequential sum); there the verdicts and messages are held equal, the residuals being compared only
+hands to BLAS in an order of its own (measured: about two in three entries differ in the last bit
+from a sequential sum); there the verdicts and messages are held equal, the residuals being compared only
 through them. Bit-identity holds because the C does the operations of the Python in its order
 (``-ffp-contract=off``), with CPython's correctly rounded ``math.hypot``, Python's float modulo and
 ``**`` (libm's ``pow``), numpy's pairwise sum of nine, and numpy's OpenBLAS order for ``R @ v``
