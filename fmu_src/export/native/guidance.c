@@ -382,6 +382,7 @@ static double course_at(int n, const double *s_start, const double *chi_start, c
 int guidance_path_ahead(const WaypointGuidance *g, const double p_n[3], const double v_n[3], const double *tau,
                         int k, const double *wind_n, double *heading_change, double *turn_rate)
 {
+    if (k < 1) return 1; /* no nodes (the Python needs one: tau[-1]) */
     double V = g->cfg.speed_cmd;
     double chi0, e0, v_g0, crab0;
     path_here(g, p_n, &chi0, &e0);
