@@ -370,3 +370,56 @@ def test_prediction_model_1_needs_a_full_network(native: dict[str, Path]) -> Non
     with pytest.raises(FMICallException):
         Native(native["controller"], {"prediction_model": 1})
     assert any(m == f"invalid parameter: {e.value}" for _, m in _LAST_LOG[0]), _LAST_LOG[0]
+
+
+def test_bad_inputs_give_the_python_statuses_commands_and_messages(native: dict[str, Path]) -> None:
+    """Non-finite and out-of-envelope measurements, a jump, a non-finite wind and broken obstacle
+    slots, sample by sample against the Python controller (the pythonfmu FMU's code)."""
+    from fmu_src.fmi.config import build_controller
+    from fmu_src.mpc.slots import MAX_OBSTACLES, slot_input_names
+    from plant.integrators import plant_from_parameters
+
+    ctrl = build_controller({})
+    c = Native(native["controller"], {})
+    plant = plant_from_parameters({"v_b_x_0": 75.0, "p_n_z_0": -1000.0})
+    slots = np.zeros((MAX_OBSTACLES, 9))
+    slots[0] = [1, 0, 2500.0, 30.0, -1000.0, -75.0, 0.0, 0.0, 0.0]
+    glitches = {
+        12: ("x", 3, np.nan),  # non-finite v_b_x
+        13: ("x", 3, np.nan),
+        20: ("x", 8, 7.0),  # psi out of the envelope
+        30: ("x", 0, 5000.0),  # a position jump: unreachable from the last trusted measurement
+        40: ("wind", 1, np.inf),  # a non-finite wind: flown as calm air
+        45: ("slot", (1, 1), 3.0),  # an active slot of an unknown kind
+        46: ("slot", (2, 2), np.nan),  # an active slot with a non-finite position
+    }
+    statuses, with_messages = set(), 0
+    for k in range(55):
+        x, wind, raw = plant.x.copy(), np.zeros(3), slots.copy()
+        raw[1:3] = 0.0
+        what = glitches.get(k)
+        if what and what[0] == "x":
+            x[what[1]] = what[2] if what[1] != 0 else x[0] + what[2]
+        elif what and what[0] == "wind":
+            wind[what[1]] = what[2]
+        elif what:
+            (i, col), value = what[1], what[2]
+            raw[i] = [1, 0, 3000.0, 500.0, -1000.0, 0.0, 0.0, 0.0, 0.0]
+            raw[i, col] = value
+        res = ctrl.step(0.1 * k, x, raw, wind)
+        values = dict(zip(INPUTS[:12], x.tolist()))
+        values.update(zip(slot_input_names(), raw.ravel().tolist()))
+        values.update(zip(["wind_n_x", "wind_n_y", "wind_n_z"], wind.tolist()))
+        n_log = len(c.messages)
+        out = c.step(0.1 * k, 0.1, [values[n] for n in INPUTS])
+        logged = [m for s, m in c.messages[n_log:] if s == 1]  # fmi2Warning
+        assert out[STATUS] == res.status, k
+        assert logged == res.messages, (k, logged, res.messages)
+        assert np.allclose(out[CMD], res.u, rtol=COMMAND_TOLERANCE, atol=COMMAND_TOLERANCE), k
+        statuses.add(int(res.status))
+        with_messages += bool(res.messages)
+        plant.step(res.u, 0.1)
+        slots[0, 2] -= 7.5
+    c.free()
+    assert with_messages >= len(glitches)  # every glitch was reported (the same text in both)
+    assert {0, 4} <= statuses  # solved, and the shifted plan flown over the bad measurements
