@@ -423,3 +423,73 @@ def test_bad_inputs_give_the_python_statuses_commands_and_messages(native: dict[
     c.free()
     assert with_messages >= len(glitches)  # every glitch was reported (the same text in both)
     assert {0, 4} <= statuses  # solved, and the shifted plan flown over the bad measurements
+
+
+def _python_adapter_run(params: dict, steps: list[tuple[float, float]], changes: dict | None = None) -> list:
+    """The pythonfmu adapter's timing and tunables (fmu_src/fmi/uav_mpc_controller_fmu.py do_step) around the
+    Python controller, flying the Python plant: per step the commands and status after it, and the inputs."""
+    import math
+
+    from fmu_src.fmi.config import build_controller
+    from plant.integrators import plant_from_parameters
+
+    ctrl, applied = build_controller(params), dict(params)
+    plant = plant_from_parameters({"v_b_x_0": 75.0, "p_n_z_0": -1000.0})
+    ts, k_next, u, status, rows = 0.1, 0, ctrl.trim_output().u, -1, []
+    for t, h in steps:
+        new = (changes or {}).get(round(t, 6))
+        if new is not None:
+            try:
+                fresh = build_controller({**applied, **new})
+            except ConfigError:
+                fresh = None
+            if fresh is not None:
+                fresh.set_state(ctrl.get_state())
+                ctrl, applied = fresh, {**applied, **new}
+        x = plant.x.copy()
+        if t >= k_next * ts - 1e-9 * ts:
+            res = ctrl.step(t, x)
+            u, status = res.u, res.status
+            k_next = max(k_next + 1, math.floor(t / ts + 1e-9) + 1)
+        rows.append((x, u.copy(), status))
+        plant.step(u, h)
+    return rows
+
+
+@pytest.mark.parametrize("h", [0.05, 0.25])
+def test_sample_and_hold_for_other_communication_steps(native: dict[str, Path], h: float) -> None:
+    """Half the sample period: samples every other step, holds in between; 2.5 periods: samples once per step,
+    warned once."""
+    steps = [(round(k * h, 12), h) for k in range(int(round(3.0 / h)))]
+    rows = _python_adapter_run({}, steps)
+    c = Native(native["controller"], {})
+    for (t, step), (x, u, status) in zip(steps, rows):
+        out = c.step(t, step, x.tolist() + [0.0] * (len(INPUTS) - 12))
+        assert out[STATUS] == status and np.allclose(out[CMD], u, rtol=COMMAND_TOLERANCE, atol=COMMAND_TOLERANCE), t
+    long = [m for s, m in c.messages if "is longer than sample_period" in m]
+    c.free()
+    assert long == (
+        []
+        if h < 0.1
+        else [f"communication step {h:g} s is longer than sample_period = 0.1 s: the controller samples once per step"]
+    )
+
+
+def test_tunable_speed_cmd_rebuilds_and_a_bad_value_is_kept_out(native: dict[str, Path]) -> None:
+    steps = [(round(0.1 * k, 12), 0.1) for k in range(50)]
+    changes = {1.5: {"speed_cmd": 70.0}, 3.5: {"speed_cmd": 200.0}}  # 200 m/s is beyond speed_max: rejected
+    rows = _python_adapter_run({}, steps, changes)
+    c = Native(native["controller"], {})
+    for (t, step), (x, u, status) in zip(steps, rows):
+        new = changes.get(round(t, 6))
+        if new is not None:
+            c.set("speed_cmd", new["speed_cmd"])
+        out = c.step(t, step, x.tolist() + [0.0] * (len(INPUTS) - 12))
+        assert out[STATUS] == status and np.allclose(out[CMD], u, rtol=COMMAND_TOLERANCE, atol=COMMAND_TOLERANCE), t
+    assert c.s.getReal([c.vr["speed_cmd"]]) == [70.0]
+    with pytest.raises(ConfigError) as e:
+        controller_config({"speed_cmd": 200.0})
+    assert any(
+        m == f"rejected new value(s) of ['speed_cmd']: {e.value}; keeping speed_cmd = 70.0" for _, m in c.messages
+    )
+    c.free()
