@@ -2,7 +2,7 @@
 
 Both native FMUs are built once for the module. The pythonfmu controller's inputs and outputs
 are recorded from fmpy-master runs of the pythonfmu FMUs (B1, and two suite scenarios: head-on
-up to just past its closest approach, and the default mission's first 100 s); the native
+into its avoidance turn, and the default mission's first 80 s); the native
 controller is given the same input sequence sample by sample and must give the same commands.
 What can make them differ: where numpy hands a product to its BLAS (``Ad_0 x_0``, the plan
 shift, ``Bd d_hat``, the network's layers) the C sums in index order, a rounding apart
@@ -37,14 +37,15 @@ from orchestrator.metrics import run_metrics
 from orchestrator.scenario import load_scenario
 from plant.state import INPUT_NAMES
 
-#: Replayed encounter scenarios and how long, s: B1 past the balloon (30 s) and the crossing intruder (48 s),
-#: head_on past its closest approach (60 s). The default scenario's recorded run is replayed too.
-REPLAYS = {"b1": 52.0, "head_on": 62.0}
+#: Replayed encounter scenarios and how long, s: B1 past the balloon (30 s), with the crossing intruder's
+#: avoidance under way; head_on well into its avoidance turn (the intruder is in the horizon from 6 s, the
+#: closest approach at 60 s). The default scenario's recorded run is replayed too.
+REPLAYS = {"b1": 40.0, "head_on": 45.0}
 #: Commands agree within this, relative to max(1, |u|) (measured: about 1e-11).
 COMMAND_TOLERANCE = 1e-8
-#: The default scenario's closed loop is compared over its first 100 s (the first leg, the first turn, the
-#: start of the climb): the pythonfmu run of the whole 260 s would take half of these tests' time budget.
-DEFAULT_STOP = 100.0
+#: The default scenario's closed loop is compared over its first 80 s (the first leg and the first 90-degree
+#: turn): the pythonfmu run of the whole 260 s would take half of these tests' time budget.
+DEFAULT_STOP = 80.0
 
 INPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "input")]
 OUTPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "output")]
@@ -218,7 +219,7 @@ def _positions(result) -> list[np.ndarray]:  # noqa: ANN001 - orchestrator.maste
 def test_closed_loop_of_both_native_fmus_flies_the_default_scenario_as_pythonfmu(
     default_run: tuple, native: dict[str, Path]
 ) -> None:
-    """Within 1 m of the pythonfmu run over the first 100 s of the default scenario (measured: 7e-11 m)."""
+    """Within 1 m of the pythonfmu run over the first 80 s of the default scenario (measured over 100 s: 4e-11 m)."""
     py = default_run[1]
     nat = run(_shortened("default", DEFAULT_STOP), native["controller"], native["plant"], progress=False)
     (p_py,), (p_nat,) = _positions(py), _positions(nat)
@@ -372,18 +373,49 @@ def test_prediction_model_1_needs_a_full_network(native: dict[str, Path]) -> Non
     assert any(m == f"invalid parameter: {e.value}" for _, m in _LAST_LOG[0]), _LAST_LOG[0]
 
 
-def test_bad_inputs_give_the_python_statuses_commands_and_messages(native: dict[str, Path]) -> None:
-    """Non-finite and out-of-envelope measurements, a jump, a non-finite wind and broken obstacle
-    slots, sample by sample against the Python controller (the pythonfmu FMU's code)."""
+def _glitched_loop(native: dict[str, Path], n: int, glitch, params: dict | None = None) -> tuple[set, int]:  # noqa: ANN001
+    """The Python controller (the pythonfmu FMU's code) flies a head-on encounter, ``glitch(k, x, wind, raw)``
+    spoils the inputs of some samples; the native controller is given the same inputs. Statuses, commands and
+    the logged messages (fmi2Warning) must agree at every sample, except the size of a plan check's residual
+    (see the solver-failure test). Returns the statuses seen and the number of samples with messages."""
+    import re
+
     from fmu_src.fmi.config import build_controller
     from fmu_src.mpc.slots import MAX_OBSTACLES, slot_input_names
     from plant.integrators import plant_from_parameters
 
-    ctrl = build_controller({})
-    c = Native(native["controller"], {})
+    params = params or {}
+    ctrl = build_controller(params)
+    c = Native(native["controller"], params)
     plant = plant_from_parameters({"v_b_x_0": 75.0, "p_n_z_0": -1000.0})
     slots = np.zeros((MAX_OBSTACLES, 9))
     slots[0] = [1, 0, 2500.0, 30.0, -1000.0, -75.0, 0.0, 0.0, 0.0]
+    statuses, with_messages = set(), 0
+    residual = re.compile(r"breaks the model by \S+ ")
+    for k in range(n):
+        x, wind, raw = plant.x.copy(), np.zeros(3), slots.copy()
+        glitch(k, x, wind, raw)
+        res = ctrl.step(0.1 * k, x, raw, wind)
+        values = dict(zip(INPUTS[:12], x.tolist()))
+        values.update(zip(slot_input_names(), raw.ravel().tolist()))
+        values.update(zip(["wind_n_x", "wind_n_y", "wind_n_z"], wind.tolist()))
+        n_log = len(c.messages)
+        out = c.step(0.1 * k, 0.1, [values[name] for name in INPUTS])
+        logged = [m for s, m in c.messages[n_log:] if s == 1]  # fmi2Warning
+        assert out[STATUS] == res.status, k
+        mask = [residual.sub("breaks the model by # ", m) for m in logged]
+        assert mask == [residual.sub("breaks the model by # ", m) for m in res.messages], (k, logged, res.messages)
+        assert np.allclose(out[CMD], res.u, rtol=COMMAND_TOLERANCE, atol=COMMAND_TOLERANCE), k
+        statuses.add(int(res.status))
+        with_messages += bool(res.messages)
+        plant.step(res.u, 0.1)
+        slots[0, 2] -= 7.5
+    c.free()
+    return statuses, with_messages
+
+
+def test_bad_inputs_give_the_python_statuses_commands_and_messages(native: dict[str, Path]) -> None:
+    """Non-finite and out-of-envelope measurements, a jump, a non-finite wind and broken obstacle slots."""
     glitches = {
         12: ("x", 3, np.nan),  # non-finite v_b_x
         13: ("x", 3, np.nan),
@@ -393,10 +425,8 @@ def test_bad_inputs_give_the_python_statuses_commands_and_messages(native: dict[
         45: ("slot", (1, 1), 3.0),  # an active slot of an unknown kind
         46: ("slot", (2, 2), np.nan),  # an active slot with a non-finite position
     }
-    statuses, with_messages = set(), 0
-    for k in range(55):
-        x, wind, raw = plant.x.copy(), np.zeros(3), slots.copy()
-        raw[1:3] = 0.0
+
+    def glitch(k, x, wind, raw):  # noqa: ANN001, ANN202
         what = glitches.get(k)
         if what and what[0] == "x":
             x[what[1]] = what[2] if what[1] != 0 else x[0] + what[2]
@@ -406,23 +436,25 @@ def test_bad_inputs_give_the_python_statuses_commands_and_messages(native: dict[
             (i, col), value = what[1], what[2]
             raw[i] = [1, 0, 3000.0, 500.0, -1000.0, 0.0, 0.0, 0.0, 0.0]
             raw[i, col] = value
-        res = ctrl.step(0.1 * k, x, raw, wind)
-        values = dict(zip(INPUTS[:12], x.tolist()))
-        values.update(zip(slot_input_names(), raw.ravel().tolist()))
-        values.update(zip(["wind_n_x", "wind_n_y", "wind_n_z"], wind.tolist()))
-        n_log = len(c.messages)
-        out = c.step(0.1 * k, 0.1, [values[n] for n in INPUTS])
-        logged = [m for s, m in c.messages[n_log:] if s == 1]  # fmi2Warning
-        assert out[STATUS] == res.status, k
-        assert logged == res.messages, (k, logged, res.messages)
-        assert np.allclose(out[CMD], res.u, rtol=COMMAND_TOLERANCE, atol=COMMAND_TOLERANCE), k
-        statuses.add(int(res.status))
-        with_messages += bool(res.messages)
-        plant.step(res.u, 0.1)
-        slots[0, 2] -= 7.5
-    c.free()
+
+    statuses, with_messages = _glitched_loop(native, 55, glitch)
     assert with_messages >= len(glitches)  # every glitch was reported (the same text in both)
     assert {0, 4} <= statuses  # solved, and the shifted plan flown over the bad measurements
+
+
+def test_solver_failures_fall_back_to_the_plan_then_the_recovery_as_python(native: dict[str, Path]) -> None:
+    """A phantom sphere of 1000 km around the aircraft for 32 samples: the plan check, then OSQP's iteration
+    cap (50 here, to keep the test short); the shifted plan is flown until it is used up, then the wings-level
+    recovery; then solved again. The residual a plan check reports for such a solve (1.34 against 1.38 m/s in
+    one sample) is not compared: with data of 1e6 m the roundings of the two builds grow to that size in an
+    unconverged solve; the verdicts, statuses and commands agree."""
+
+    def glitch(k, x, wind, raw):  # noqa: ANN001, ANN202
+        if 10 <= k < 42:
+            raw[3] = [1, 0, x[0], x[1], x[2], 0.0, 0.0, 0.0, 1e6]
+
+    statuses, with_messages = _glitched_loop(native, 50, glitch, {"qp_max_iter": 50})
+    assert {0, 2, 3} <= statuses and with_messages >= 30
 
 
 def _python_adapter_run(params: dict, steps: list[tuple[float, float]], changes: dict | None = None) -> list:

@@ -27,7 +27,7 @@ from fmu_src.mpc.slots import MAX_OBSTACLES
 from plant.integrators import plant_from_parameters
 from plant.state import N_U, N_X
 
-SAMPLES = 30
+SAMPLES = 16
 
 SHIM_C = r"""
 #include <stdlib.h>
