@@ -232,7 +232,7 @@ def test_closed_loop_of_both_native_fmus_flies_the_default_scenario_as_pythonfmu
 
 
 def test_native_pair_keeps_the_safety_distance_head_on(native: dict[str, Path]) -> None:
-    result = run(load_scenario("head_on"), native["controller"], native["plant"], progress=False)
+    result = run(_shortened("head_on", 75.0), native["controller"], native["plant"], progress=False)  # CPA at 60 s
     pairs = [p for p in run_metrics(result)["pairs"] if p["kind"] == "intruder"]
     assert pairs and all(not p["loss_of_separation"] and p["min_keepout_excess"] >= 0.0 for p in pairs), pairs
     assert min(p["min_separation"] for p in pairs) >= result.scenario.simulation.safety_distance
