@@ -25,7 +25,6 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from benchmarks import b1
 from fmu_src.export import find_c_compiler
 from fmu_src.export.native_build import build_native_fmus
 from fmu_src.fmi.config import controller_config
@@ -48,6 +47,18 @@ COMMAND_TOLERANCE = 1e-8
 DEFAULT_STOP = 80.0
 
 INPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "input")]
+
+
+def _load_b1():  # noqa: ANN202 - the module benchmarks/b1.py (benchmarks/ is no package)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("b1", Path(__file__).resolve().parents[1] / "benchmarks" / "b1.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+b1 = _load_b1()
 OUTPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "output")]
 TYPES = {v.name: v.type for v in CONTROLLER_VARIABLES}
 
