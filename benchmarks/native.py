@@ -23,6 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import b1  # noqa: E402
+
 from fmu_src.export.native_build import NATIVE_SUBDIR, build_native_fmus  # noqa: E402
 from fmu_src.export.sources import fmu_is_stale  # noqa: E402
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES  # noqa: E402
