@@ -622,12 +622,12 @@ void ctrl_step(MpcController *c, double t, const double x[12], const double *obs
                CtrlResult *out)
 {
     double t_start = now();
-    char msg[CTRL_MSG], problem[CTRL_MSG] = "";
+    char msg[CTRL_MSG], problem[CTRL_PART] = "";
     clear_result(out);
     /* 1. measurement gate */
     int bad = measurement_problem(x, problem, sizeof problem);
     if (!bad) {
-        char why[CTRL_MSG];
+        char why[CTRL_PART / 2];
         int verdict = gate_check(&c->gate, t, x, why, sizeof why);
         if (verdict == GATE_REJECT) {
             snprintf(problem, sizeof problem, "measurement unreachable from the last trusted one: %s", why);
@@ -773,7 +773,7 @@ void ctrl_step(MpcController *c, double t, const double x[12], const double *obs
     out->heading_ref = wrap_angle(psi_cmd);
     out->altitude_ref = -z_target;
     /* 8. plan check */
-    char bad_plan[CTRL_MSG] = "";
+    char bad_plan[CTRL_PART] = "";
     if (res.ok && gate_plan_violation(&c->gate, &c->Ad[0][0][0], &c->Bd[0][0][0], &c->e[0][0], &res.X[0][0],
                                       &res.U[0][0], c->m_check, bad_plan, sizeof bad_plan))
         mpc_qp_forget_duals(&c->qp);

@@ -24,6 +24,7 @@
 
 #define CTRL_N QP_N
 #define CTRL_MSG 600     /* bytes of one message */
+#define CTRL_PART 400    /* bytes of the part of a message a stage writes (the sample adds its time and status) */
 #define CTRL_MAX_MSGS 12 /* messages of one sample (slots, wind, fallback) */
 
 /* fmu_src/mpc/settings.py ControllerConfig, flattened. */
