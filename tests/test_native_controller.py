@@ -536,3 +536,37 @@ def test_tunable_speed_cmd_rebuilds_and_a_bad_value_is_kept_out(native: dict[str
         m == f"rejected new value(s) of ['speed_cmd']: {e.value}; keeping speed_cmd = 70.0" for _, m in c.messages
     )
     c.free()
+
+
+def _md_text(el) -> str:  # noqa: ANN001 - an ElementTree element or None
+    """An element with its attributes in sorted order, recursively (the order in the XML has no meaning)."""
+    if el is None:
+        return ""
+    attrs = " ".join(f"{k}={v!r}" for k, v in sorted(el.attrib.items()))
+    return f"<{el.tag} {attrs}>" + "".join(_md_text(c) for c in el) + f"</{el.tag}>"
+
+
+def test_native_and_pythonfmu_controller_model_descriptions_agree(
+    fmus: dict[str, Path], native: dict[str, Path]
+) -> None:
+    """The same names, value references, units, ranges, starts and structure: the builds are interchangeable."""
+    from xml.etree import ElementTree as ET
+
+    def md(fmu: Path) -> ET.Element:
+        with zipfile.ZipFile(fmu) as z:
+            return ET.fromstring(z.read("modelDescription.xml"))
+
+    nat, py = md(native["controller"]), md(fmus["controller"])
+    nv, pv = nat.find("ModelVariables"), py.find("ModelVariables")
+    assert len(nv) == len(pv) == len(CONTROLLER_VARIABLES)
+    for a, b, var in zip(nv, pv, CONTROLLER_VARIABLES):
+        assert _md_text(a) == _md_text(b), var.name
+    for tag in ("UnitDefinitions", "LogCategories", "DefaultExperiment", "ModelStructure"):
+        assert _md_text(nat.find(tag)) == _md_text(py.find(tag)), tag
+    nc, pc = nat.find("CoSimulation"), py.find("CoSimulation")
+    assert nc.get("needsExecutionTool") == "false" and pc.get("needsExecutionTool") == "true"
+    with zipfile.ZipFile(native["controller"]) as z:
+        c_files = sorted(
+            n.removeprefix("sources/") for n in z.namelist() if n.startswith("sources/") and n.endswith(".c")
+        )
+    assert [f.get("name") for f in nc.find("SourceFiles")] == c_files and "osqp_instance.c" in c_files
