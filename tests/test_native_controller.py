@@ -201,6 +201,7 @@ def _unzipped(fmu: Path) -> str:
 
 CMD = [OUTPUTS.index(n) for n in INPUT_NAMES]
 STATUS = OUTPUTS.index("status")
+NOT_TIMING = [i for i, n in enumerate(OUTPUTS) if n not in ("qp_solve_time", "step_time")]
 
 
 @pytest.mark.parametrize("name", [*REPLAYS, "default"])
@@ -214,6 +215,9 @@ def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict
         assert out[STATUS] == py_out[STATUS], (name, t)
         u, u_py = out[CMD], py_out[CMD]
         worst = max(worst, float(np.max(np.abs(u - u_py) / np.maximum(1.0, np.abs(u_py)))))
+        # every other output (guidance, plan points, separation report) too, but the wall times
+        other, other_py = out[NOT_TIMING], py_out[NOT_TIMING]
+        assert np.all(np.abs(other - other_py) <= COMMAND_TOLERANCE * np.maximum(1.0, np.abs(other_py))), (name, t)
         statuses.add(int(out[STATUS]))
     c.free()
     print(f"{name}: {len(rec['steps'])} samples, largest relative command difference {worst:.3g}, statuses {statuses}")
