@@ -122,7 +122,7 @@ def test_binary_needs_only_libc_and_libm_and_no_file_names_the_build_machine(nat
             assert path.encode() not in data, f"{name} names {what} ({path})"
 
 
-def test_cli_builds_both_side_by_side_checks_them_and_refuses_a_native_controller(
+def test_cli_builds_both_side_by_side_and_checks_them(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     _cc()
@@ -143,17 +143,17 @@ def test_cli_builds_both_side_by_side_checks_them_and_refuses_a_native_controlle
     rewrite_fmu(native, {build.BUILD_INFO: json.dumps(info).encode()})
     assert build.fmu_is_stale(native)
     assert build.main(["--out", str(out), "--backend", "native", "--check"]) == 1
-    # the controller has no native model yet: skipped with a note, or an error when asked for
-    assert build.main(["--out", str(out), "--backend", "native"]) == 0
-    assert "UavMpcController.fmu: no native build yet" in capsys.readouterr().out
-    assert build.main(["--out", str(out), "--backend", "native", "--only", "controller"]) == 2
-    assert "UavMpcController.fmu has no native build yet" in capsys.readouterr().err
-    assert not (out / "native" / "UavMpcController.fmu").exists()
+    # both FMUs have a native model now: the controller's is a target of --backend native
+    # (missing here, so stale; tests/test_native_controller.py builds and flies it)
+    capsys.readouterr()
+    assert build.main(["--out", str(out), "--backend", "native", "--only", "controller", "--check"]) == 1
+    assert f"{out / 'native' / 'UavMpcController.fmu'}: stale" in capsys.readouterr().out
+    assert build.main(["--out", str(out), "--backend", "native", "--only", "plant"]) == 0  # fresh again
     # uavmpc build forwards the flag to the same parser (the rebuild above made the native FMU fresh)
     from orchestrator.cli import main as uavmpc
 
     capsys.readouterr()
-    assert uavmpc(["build", "--out", str(out), "--backend", "native", "--check"]) == 0
+    assert uavmpc(["build", "--out", str(out), "--backend", "native", "--only", "plant", "--check"]) == 0
     assert f"{out / 'native' / 'UavPlant.fmu'}: up to date" in capsys.readouterr().out
 
 
