@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import fcntl
 import json
+import os
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,7 +83,7 @@ def fly_encounter(model: EncounterModel, seed: int, index: int, fmus: dict[str, 
     from orchestrator.metrics import run_metrics
 
     enc = sample_encounter(model, seed, index)
-    sample = sample_columns(enc)
+    sample = {**sample_columns(enc), "worker": f"{socket.gethostname()}:{os.getpid()}"}
     try:
         scn = encounter_scenario(enc)
     except ValueError as exc:  # GeometryError or ScenarioError: not flyable as sampled
