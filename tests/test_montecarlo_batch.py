@@ -230,9 +230,10 @@ def test_dask_cluster_loses_a_worker_mid_batch_and_the_store_is_complete(fmus: d
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]  # fmt: skip
     try:
+        worker = [dask, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard"]
         workers = [
-            subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard", "--name", f"w{k}"],
-                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+            subprocess.Popen([*worker, "--name", f"w{k}"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.DEVNULL, env=env)
             for k in (1, 2)
         ]  # fmt: skip
         procs += workers
