@@ -34,8 +34,22 @@ from orchestrator.montecarlo.engine import DaskEngine, Engine, LocalEngine  # no
 from orchestrator.montecarlo.model import DEFAULT_MODEL  # noqa: E402
 
 
-def _batch(engine: Engine, n: int, seed: int, dist: str, chunk: int, first: int = 0) -> float:
-    """Wall time of one batch of encounters ``first .. first+n-1`` into a new store, s."""
+def _cpu_seconds(engine: Engine) -> float | None:
+    """User + system CPU time of the local pool's worker processes so far, s (None for other engines)."""
+    procs = getattr(getattr(engine, "_pool", None), "_processes", None)
+    if not procs:
+        return None
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in procs:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return total
+
+
+def _batch(engine: Engine, n: int, seed: int, dist: str, chunk: int, first: int = 0) -> tuple[float, float | None]:
+    """Wall time (s) of one batch of encounters ``first .. first+n-1`` into a new store, and the workers' CPU time."""
     with tempfile.TemporaryDirectory(prefix="mc_bench_") as tmp:
         store = open_batch(Path(tmp), seed, DEFAULT_MODEL, resume=False)
         with store:
@@ -43,14 +57,16 @@ def _batch(engine: Engine, n: int, seed: int, dist: str, chunk: int, first: int 
                 store.write(
                     [{"seed": seed, "idx": i, "equipped": e, "status": "skip"} for i in range(first) for e in (0, 1)]
                 )
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), _cpu_seconds(engine)
             prog = run_batch(store, engine, seed, first + n, DEFAULT_MODEL, dist, chunk, Progress(0, stream=None))
             wall = time.perf_counter() - t0
+            c1 = _cpu_seconds(engine)
+            cpu = None if c0 is None or c1 is None else c1 - c0
             assert prog.new == n, (prog.new, n)
             failed = store.count("status = 'failed'")
     if failed:
         print(f"  note: {failed} runs failed in this batch", file=sys.stderr)
-    return wall
+    return wall, cpu
 
 
 def measure(name: str, make, n: int, repeats: int, seed: int, dist: str, chunk: int) -> dict:
@@ -63,8 +79,10 @@ def measure(name: str, make, n: int, repeats: int, seed: int, dist: str, chunk: 
             walls.append(_batch(engine, n, seed, dist, chunk))
             print(f"  {name}: repeat {r + 1}/{repeats}: {walls[-1]:.1f} s, {3600 * n / walls[-1]:.0f} pairs/h",
                   file=sys.stderr)  # fmt: skip
-    finally:
-        engine.close()
+    except BaseException:
+        engine.close(abort=True)  # stop the workers too (SIGTERM, Ctrl-C, a failure)
+        raise
+    engine.close()
     med = statistics.median(walls)
     return {
         "engine": name,
@@ -92,6 +110,7 @@ def profile_pair(seed: int, index: int, dist: str) -> list[tuple[str, float]]:
     scn = encounter_scenario(enc)
     run(scn, fmus["controller"], fmus["plant"], progress=False)  # warm: unpack and load the FMUs
     total = loop = ctrl = qp = metrics = 0.0
+    cpu0 = time.process_time()
     steps = 0
     for equipped in (True, False):
         scn.set_avoidance(equipped)
@@ -107,7 +126,9 @@ def profile_pair(seed: int, index: int, dist: str) -> list[tuple[str, float]]:
             ctrl += float(ac.signal("step_time").sum())
             qp += float(ac.signal("qp_solve_time").sum())
         steps += len(res.time) - 1
+    cpu = time.process_time() - cpu0
     return [
+        ("CPU time of the pair in this process", cpu),
         (f"one encounter pair ({enc.geometry_class}, {len(scn.aircraft)} aircraft, {steps} steps in all)", total),
         ("instantiate and initialise the FMUs", total - loop - metrics),
         ("co-simulation loop", loop),
@@ -125,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--chunk", type=int, default=2)
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask LocalCluster row")
+    ap.add_argument("--dask-repeats", type=int, default=None, help="repeats of the Dask row (default: --repeats)")
     ap.add_argument("--no-profile", action="store_true")
     ap.add_argument("--dist", type=Path, default=Path("dist"))
     ap.add_argument("--out", type=Path, default=Path("results/benchmarks_montecarlo"))
@@ -136,17 +158,28 @@ def main(argv: list[str] | None = None) -> int:
         measure("local pool", lambda: LocalEngine(2), args.n, args.repeats, args.seed, dist, args.chunk),
     ]
     if not args.no_dask:
-        rows.append(measure("dask LocalCluster", lambda: DaskEngine("local", 2), args.n, args.repeats, args.seed,
-                            dist, args.chunk))  # fmt: skip
+        reps = args.dask_repeats or args.repeats
+        rows.append(measure("dask LocalCluster", lambda: DaskEngine("local", 2), args.n, reps, args.seed, dist,
+                            args.chunk))  # fmt: skip
     eff = rows[0]["median_wall"] / (2 * rows[1]["median_wall"])
     print(f"\nMonte Carlo throughput, {args.n} encounters (x2 runs) per batch, median of {args.repeats}, "
           f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}\n")  # fmt: skip
-    print("| engine | workers | wall per batch, median [s] | pairs per hour | walls [s] |")
-    print("|---|---|---|---|---|")
+    print("| engine | workers | wall per batch, median [s] | pairs per hour | worker CPU per pair [s] | walls [s] "
+          "| load |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         walls = ", ".join(f"{w:.1f}" for w in r["walls"])
-        print(f"| {r['engine']} | {r['workers']} | {r['median_wall']:.1f} | {r['pairs_per_hour']:.0f} | {walls} |")
-    print(f"\nscaling efficiency 1 -> 2 workers (local pool): {100 * eff:.1f} %")
+        cpu = "-" if r["cpu_per_pair"] is None else f"{r['cpu_per_pair']:.2f}"
+        load = ", ".join(f"{x:.1f}" for x in r["loads"])
+        print(f"| {r['engine']} | {r['workers']} | {r['median_wall']:.1f} | {r['pairs_per_hour']:.0f} | {cpu} "
+              f"| {walls} | {load} |")  # fmt: skip
+    print(f"\nscaling efficiency 1 -> 2 workers (local pool, wall): {100 * eff:.1f} %")
+    if rows[0]["cpu_per_pair"] and rows[1]["cpu_per_pair"]:
+        # With the cores to themselves, 2 workers would deliver 2 / (CPU per pair) pairs per second.
+        ideal = 2 * 3600 / rows[1]["cpu_per_pair"]
+        print(f"CPU per pair 1 -> 2 workers: {rows[0]['cpu_per_pair']:.2f} -> {rows[1]['cpu_per_pair']:.2f} s "
+              f"(ratio {rows[0]['cpu_per_pair'] / rows[1]['cpu_per_pair']:.3f}); on 2 idle cores that is "
+              f"{ideal:.0f} pairs/h")  # fmt: skip
     prof = [] if args.no_profile else profile_pair(args.seed, 0, dist)
     if prof:
         print("\nprofile of one encounter pair (encounter 0, both runs), in this process:\n")
@@ -162,4 +195,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from orchestrator.master import terminate_on_signals
+
+    with terminate_on_signals():
+        sys.exit(main())

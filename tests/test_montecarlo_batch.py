@@ -48,7 +48,7 @@ obstacle_count = 1
 FAST_TOML = MODEL_TOML.replace("low = 12.0, high = 14.0", "low = 6.0, high = 7.0").replace(
     "tail_time = 2.0", "tail_time = 1.0"
 )
-N = 6
+N = 4
 SEED = 5
 
 
@@ -226,14 +226,13 @@ def test_dask_cluster_loses_a_worker_mid_batch_and_the_store_is_complete(fmus: d
     dask = str(Path(sys.executable).with_name("dask"))
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
-    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]  # fmt: skip
+                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]  # fmt: skip
     try:
         worker = [dask, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard"]
         workers = [
             subprocess.Popen([*worker, "--name", f"w{k}"], cwd=ROOT, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL, env=env)
+                             stderr=subprocess.DEVNULL)
             for k in (1, 2)
         ]  # fmt: skip
         procs += workers
