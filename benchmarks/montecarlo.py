@@ -74,23 +74,26 @@ def measure(name: str, make, n: int, repeats: int, seed: int, dist: str, chunk: 
     engine = make()
     try:
         _batch(engine, engine.workers, seed, dist, 1, first=10_000)  # start the workers, load the FMUs
-        walls = []
+        walls, cpus, loads = [], [], []
         for r in range(repeats):
-            walls.append(_batch(engine, n, seed, dist, chunk))
-            print(f"  {name}: repeat {r + 1}/{repeats}: {walls[-1]:.1f} s, {3600 * n / walls[-1]:.0f} pairs/h",
-                  file=sys.stderr)  # fmt: skip
+            wall, cpu = _batch(engine, n, seed, dist, chunk)
+            walls.append(wall)
+            cpus.append(cpu)
+            loads.append(os.getloadavg()[0])
+            shown = "-" if cpu is None else f"{cpu:.1f}"
+            print(f"  {name} x{engine.workers}: repeat {r + 1}/{repeats}: {wall:.1f} s, {3600 * n / wall:.0f} "
+                  f"pairs/h, worker CPU {shown} s, load {loads[-1]:.2f}", file=sys.stderr)  # fmt: skip
     except BaseException:
         engine.close(abort=True)  # stop the workers too (SIGTERM, Ctrl-C, a failure)
         raise
     engine.close()
     med = statistics.median(walls)
+    cpu_med = statistics.median(cpus) if all(c is not None for c in cpus) else None
     return {
-        "engine": name,
-        "workers": engine.workers,
-        "walls": walls,
-        "median_wall": med,
-        "pairs_per_hour": 3600 * n / med,
-    }
+        "engine": name, "workers": engine.workers, "walls": walls, "median_wall": med,
+        "pairs_per_hour": 3600 * n / med, "cpu_per_pair": None if cpu_med is None else cpu_med / n,
+        "loads": loads,
+    }  # fmt: skip
 
 
 def profile_pair(seed: int, index: int, dist: str) -> list[tuple[str, float]]:

@@ -23,6 +23,8 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+from orchestrator.montecarlo.worker import worker_init
+
 
 class Engine:
     """Runs chunk jobs: ``submit``, ``wait_any``, ``result``; ``slots`` chunks are kept in flight."""
@@ -63,14 +65,14 @@ class LocalEngine(Engine):
 
     def __init__(self, workers: int | None = None) -> None:
         self.workers = max(1, workers or os.cpu_count() or 1)
-        self._pool = ProcessPoolExecutor(max_workers=self.workers)
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=worker_init)
 
     def submit(self, fn: Callable, job: Any, key: str) -> Any:
         try:
             return self._pool.submit(fn, job)
         except BrokenProcessPool:  # a worker died: every chunk in flight is lost; start a new pool
             self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = ProcessPoolExecutor(max_workers=self.workers)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=worker_init)
             return self._pool.submit(fn, job)
 
     def wait_any(self, futures: Iterable[Any]) -> set:

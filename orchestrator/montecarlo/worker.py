@@ -11,6 +11,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import signal
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,7 +44,24 @@ class ChunkJob:
 
 
 _MODELS: dict[str, EncounterModel] = {}
+#: Set once this process was told to stop (SIGTERM or SIGINT): the chunks it still receives are refused
+#: at once, so that a pool whose workers are stopped shuts down without flying the chunks already queued.
+_STOPPED: list[str] = []
 _FMUS: dict[str, dict[str, Path]] = {}
+
+
+def _exit_when_idle(signum: int, frame: object) -> None:
+    """SIGTERM or SIGINT between chunks: leave quietly (multiprocessing runs the finalizers on SystemExit)."""
+    raise SystemExit(128 + signum)
+
+
+def worker_init() -> None:
+    """Initializer of a local pool process: between chunks a stop signal ends the process quietly.
+
+    During a chunk the master's handler (:func:`orchestrator.master.terminate_on_signals`) unwinds the run.
+    """
+    for s in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(s, _exit_when_idle)
 
 
 def _model(text: str) -> EncounterModel:
@@ -114,16 +132,20 @@ def result_positions(ac):
 
 def fly_chunk(job: ChunkJob) -> list[dict]:
     """Fly every encounter of the chunk (both runs each); the rows, two per encounter."""
-    from orchestrator.master import Terminated
+    from orchestrator.master import Terminated, terminate_on_signals
 
+    if _STOPPED:
+        raise RuntimeError(f"worker stopped: {_STOPPED[0]}")
     model = _model(job.model)
     fmus = worker_fmus(job.dist)
     rows: list[dict] = []
     try:
-        for i in job.indices:
-            rows += fly_encounter(model, job.seed, i, fmus)
+        with terminate_on_signals():  # a no-op in a Dask worker's thread
+            for i in job.indices:
+                rows += fly_encounter(model, job.seed, i, fmus)
     except Terminated as exc:
         # A worker stopped by the coordinator (or its host): the run unwound, its instances are freed.
         # Reported as an ordinary error, which pickles, so that the pool stays usable until it shuts down.
+        _STOPPED.append(str(exc))
         raise RuntimeError(f"worker stopped: {exc}") from None
     return rows
