@@ -104,6 +104,9 @@ def _run(args: argparse.Namespace) -> int:
     from orchestrator.montecarlo.engine import make_engine
     from orchestrator.montecarlo.store import StoreError
 
+    from orchestrator.montecarlo.store import STORE_NAME
+
+    new = not (args.out / STORE_NAME).exists()
     try:
         model = _batch_model(args)
         store = open_batch(args.out, args.seed, model, args.resume)
@@ -117,8 +120,15 @@ def _run(args: argparse.Namespace) -> int:
         dist = args.worker_dist or str(args.dist.resolve())
         try:
             engine = make_engine(args.scheduler, args.workers)
-        except (OSError, TimeoutError, ImportError) as exc:
-            error("montecarlo", f"--scheduler {args.scheduler}: cannot connect: {exc}")
+        except (ImportError, OSError, TimeoutError) as exc:
+            if isinstance(exc, ImportError):
+                error("montecarlo", f"--scheduler needs Dask ({exc}): pip install '.[cluster]'")
+            else:
+                error("montecarlo", f"--scheduler {args.scheduler}: cannot connect: {exc}")
+            if new:  # leave no empty store behind, so that the same command works once the cluster is up
+                store.close()
+                for suffix in ("", "-wal", "-shm"):
+                    (args.out / (STORE_NAME + suffix)).unlink(missing_ok=True)
             return 2
         print(
             f"montecarlo: {args.n} encounters of seed {args.seed}, each with and without avoidance, on "

@@ -24,6 +24,7 @@ from orchestrator.montecarlo.model import GEOMETRY_CLASSES, parse_model
 from orchestrator.montecarlo.sampler import sample_encounter
 from orchestrator.montecarlo.stats import RiskRatio, risk_ratio
 from orchestrator.montecarlo.store import ResultStore
+from orchestrator.scenario import Simulation
 
 #: The events of the risk ratios: column, label.
 EVENTS = (("nmac", "NMAC"), ("loss_of_separation", "loss of separation"), ("loss_of_well_clear", "loss of well clear"))
@@ -138,7 +139,7 @@ def _plots(store: ResultStore, out: Path, per_class: dict) -> list[Path]:
     for eq, label, color in ((0, "without avoidance", "tab:red"), (1, "with avoidance", "tab:blue")):
         h = _histogram(store, "min_separation", eq, SEPARATION_BINS)
         ax.stairs(h, SEPARATION_BINS, label=label, color=color, fill=eq == 0, alpha=0.5 if eq == 0 else 1.0)
-    sd = store.meta().get("safety_distance", 150.0)
+    sd = Simulation().safety_distance  # the encounters use the default safety distance
     ax.axvline(sd, color="k", ls="--", lw=1, label=f"safety distance {sd:g} m")
     ax.axvline(152.4, color="tab:orange", ls=":", lw=1, label="NMAC horizontal 152.4 m")
     ax.set(xlabel="minimum 3-D separation [m] (last bin: and above)", ylabel="runs", title="Miss distance")

@@ -20,7 +20,8 @@ The metrics are those of ``uavmpc run`` (:func:`orchestrator.metrics.run_metrics
 * ``pairs_json``: every pair's metrics, as JSON.
 
 Sampled columns (``p0_*`` of the first participant, the others in ``sample_json``) are SI with
-angles in radians, as :class:`~orchestrator.montecarlo.sampler.Participant`.
+angles in radians, as :class:`~orchestrator.montecarlo.sampler.Participant`. The worker adds
+``worker`` (``host:pid`` of the process that flew the run).
 """
 
 from __future__ import annotations
