@@ -102,9 +102,7 @@ def _run(args: argparse.Namespace) -> int:
     from orchestrator.montecarlo.batch import Progress, open_batch, run_batch
     from orchestrator.montecarlo.distributions import ModelError
     from orchestrator.montecarlo.engine import make_engine
-    from orchestrator.montecarlo.store import StoreError
-
-    from orchestrator.montecarlo.store import STORE_NAME
+    from orchestrator.montecarlo.store import STORE_NAME, StoreError
 
     new = not (args.out / STORE_NAME).exists()
     try:
