@@ -74,8 +74,12 @@ def _complete(db_path: Path) -> int:
         return 0
 
 
-def _cli(args: list[str], **kw) -> subprocess.Popen:
-    return subprocess.Popen(UAVMPC + args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+def _cli(args: list[str], tmpdir: Path | None = None, **kw) -> subprocess.Popen:
+    """``uavmpc ARGS``; with ``tmpdir``, its extracted FMUs go there (a SIGKILLed process cannot remove them)."""
+    env = {**os.environ, "TMPDIR": str(tmpdir)} if tmpdir is not None else None
+    return subprocess.Popen(
+        UAVMPC + args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **kw
+    )
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +93,9 @@ def batch(fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> di
     args = ["montecarlo", "run", "--n", str(N), "--seed", str(SEED), "--out", str(out), "--model", str(model),
             "--chunk", "1", "--workers", "2", "--dist", dist]  # fmt: skip
     db = out / "montecarlo.sqlite"
-    first = _cli(args, start_new_session=True)
+    scratch = tmp / "tmp"
+    scratch.mkdir()
+    first = _cli(args, scratch, start_new_session=True)
     deadline = time.monotonic() + 120
     while _complete(db) < 2 and first.poll() is None and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -226,13 +232,16 @@ def test_dask_cluster_loses_a_worker_mid_batch_and_the_store_is_complete(fmus: d
     dask = str(Path(sys.executable).with_name("dask"))
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    env = {**os.environ, "TMPDIR": str(scratch)}  # the killed worker's extracted FMUs stay in here
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]  # fmt: skip
     try:
         worker = [dask, "worker", address, "--nthreads", "1", "--no-nanny", "--no-dashboard"]
         workers = [
             subprocess.Popen([*worker, "--name", f"w{k}"], cwd=ROOT, stdout=subprocess.DEVNULL,
-                             stderr=subprocess.DEVNULL)
+                             stderr=subprocess.DEVNULL, env=env)
             for k in (1, 2)
         ]  # fmt: skip
         procs += workers
