@@ -185,7 +185,7 @@ def _plots(store: ResultStore, out: Path, per_class: dict) -> list[Path]:
             ax.plot([lo, hi], [y, y], color="tab:blue", lw=2)
             ax.plot([max(rr.ratio or 0.0, 1e-4)], [y], "o", color="k", ms=4)
         ax.axvline(1.0, color="k", lw=0.8, ls="--")
-        ax.set(xscale="log", xlim=(1e-4, 10.0), xlabel="risk ratio (95 % CI)", title=label)
+        ax.set(xscale="log", xlim=(1e-4, 10.0), xlabel="risk ratio, 95 % CI (0 drawn at 1e-4)", title=label)
         ax.set_yticks(range(len(classes)), classes)
     files.append(out / "risk_ratio_by_class.png")
     fig.savefig(files[-1], dpi=110, bbox_inches="tight")
