@@ -123,6 +123,33 @@ def test_killed_batch_resumes_without_duplicates_or_gaps(batch: dict) -> None:
     assert progress and all(w in progress[-1] for w in (f"{N}/{N} encounters", "running", "failed", "time to go"))
 
 
+def _dies_once(job) -> list[dict]:
+    """A chunk job whose worker process dies (os._exit) the first time it gets encounter 1."""
+    marker = Path(job.dist) / f"died_{job.indices[0]}"
+    if 1 in job.indices and not marker.exists():
+        marker.write_text("")
+        os._exit(1)
+    return [{"seed": job.seed, "idx": i, "equipped": e, "status": "ok", "worker": str(os.getpid())}
+            for i in job.indices for e in (True, False)]  # fmt: skip
+
+
+def test_local_pool_worker_death_is_retried_without_loss(tmp_path: Path) -> None:
+    from orchestrator.montecarlo.batch import Progress, open_batch, run_batch
+    from orchestrator.montecarlo.engine import LocalEngine
+    from orchestrator.montecarlo.model import DEFAULT_MODEL
+
+    store = open_batch(tmp_path / "b", 0, DEFAULT_MODEL, resume=False)
+    engine = LocalEngine(2)
+    try:
+        prog = run_batch(store, engine, 0, 6, DEFAULT_MODEL, str(tmp_path), 1, Progress(6, stream=None), _dies_once)
+    finally:
+        engine.close()
+    assert (tmp_path / "died_1").exists() and prog.retried >= 1  # the pool broke, its chunks were resubmitted
+    assert store.count() == 12 and store.duplicates() == 0 and store.count("status = 'ok'") == 12
+    assert prog.done == 6 and prog.failed == 0
+    store.close()
+
+
 def test_store_never_duplicates_a_key(tmp_path: Path) -> None:
     with ResultStore(tmp_path, create=True) as store:
         row = {"seed": 1, "idx": 0, "equipped": True, "status": "ok", "min_separation": 12.5}

@@ -152,7 +152,8 @@ def run_batch(
     progress : Progress, optional
         Counters and the stderr report (default: a new one).
     job_fn : callable
-        What a worker runs on a :class:`~.worker.ChunkJob` (the tests swap in a slow one).
+        What a worker runs on a :class:`~.worker.ChunkJob` (default :func:`~.worker.fly_chunk`; a test
+        passes one whose worker dies).
 
     Returns
     -------
