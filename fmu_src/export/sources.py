@@ -15,6 +15,7 @@ files, so that an edit marks only the FMUs that ship the edited file stale.
 from __future__ import annotations
 
 import ast
+import functools
 import hashlib
 import json
 import zipfile
@@ -74,6 +75,24 @@ def _imports(path: Path, module: str) -> Iterator[tuple[str, bool, int]]:
     file, else a name defined in ``x``). Every statement counts, also inside functions and
     ``if TYPE_CHECKING:`` blocks: shipping a module too many is harmless, one too few is not.
     """
+    try:
+        st = path.stat()
+        found = _parsed_imports(str(path), module, st.st_mtime_ns, st.st_size)
+    except OSError as e:
+        raise BuildError(f"cannot read the imports of {path}: {type(e).__name__}: {e}") from None
+    yield from found
+
+
+@functools.lru_cache(maxsize=1024)
+def _parsed_imports(path: str, module: str, mtime_ns: int, size: int) -> tuple[tuple[str, bool, int], ...]:
+    """:func:`_imports` of one version of a file (the key holds its modification time and size, so
+    an edited file is parsed again): a build checks its sources more than once, and each parse of
+    the whole closure costs about 0.4 s."""
+    return tuple(_parse_imports(Path(path), module))
+
+
+def _parse_imports(path: Path, module: str) -> Iterator[tuple[str, bool, int]]:
+    """The imports of ``path`` (see :func:`_imports`), parsed from the file."""
     try:
         tree = ast.parse(path.read_bytes(), filename=str(path))
     except (OSError, SyntaxError, ValueError) as e:
