@@ -25,6 +25,7 @@ import hashlib
 import json
 import math
 import platform
+import re
 import shlex
 import shutil
 import struct
@@ -33,6 +34,7 @@ import sys
 import tempfile
 import zipfile
 from collections.abc import Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -300,17 +302,522 @@ def ziggurat_header() -> str:
     )
 
 
+# --- the controller's OSQP solver, generated at build time ----------------------------------------
+
+#: The osqp release whose generated C the workspace rewrite was written and tested against.
+OSQP_VERSION = "1.1.3"
+#: Arrays of the generated workspace that OSQP only reads in embedded mode 2 (patterns, permutations
+#: and the index maps into the KKT matrix): shared by every instance as ``const`` data.
+OSQP_SHARED_ARRAYS = frozenset(
+    {
+        "data_P_csc_p",
+        "data_P_csc_i",
+        "data_A_csc_p",
+        "data_A_csc_i",
+        "linsys_KKT_p",
+        "linsys_KKT_i",
+        "linsys_PtoKKT",
+        "linsys_AtoKKT",
+        "linsys_rhotoKKT",
+        "linsys_P",
+    }
+)
+_DECL = re.compile(r"^(?P<type>[A-Za-z_]\w*)\s+(?P<name>[A-Za-z_]\w*)(?:\[(?P<size>\d+)\])?\s*(?P<rest>=\s*\{.*|;)\s*$")
+
+
+def _workspace_declarations(text: str) -> list[dict]:
+    """The top-level declarations of OSQP's generated ``workspace.c``, in order.
+
+    Each: ``type``, ``name``, ``size`` (None for a struct object), ``init`` (the initialiser's
+    text between the braces, or None).
+
+    Raises
+    ------
+    BuildError
+        A line that is none of an array, a struct object, a comment or an include.
+    """
+    decls: list[dict] = []
+    lines = text.splitlines()
+    k = 0
+    while k < len(lines):
+        line = lines[k].rstrip()
+        k += 1
+        if not line or line.startswith(("#include", "/*", " *", "*/", "//")):
+            continue
+        m = _DECL.match(line)
+        if m is None:
+            raise BuildError(f"OSQP's generated workspace.c: unexpected line {k}: {line[:120]!r}")
+        init = None
+        if m["rest"] != ";":
+            body = [m["rest"].split("{", 1)[1]]
+            while not body[-1].rstrip().endswith("};"):
+                if k >= len(lines):
+                    raise BuildError(f"OSQP's generated workspace.c: {m['name']}'s initialiser does not end")
+                body.append(lines[k])
+                k += 1
+            init = "\n".join(body).rstrip()[:-2]
+        decls.append({"type": m["type"], "name": m["name"], "size": m["size"], "init": init})
+    return decls
+
+
+def osqp_instance_sources(workspace_c: str) -> dict[str, bytes]:
+    """``osqp_instance.h`` and ``osqp_instance.c``: OSQP's generated workspace, one copy per instance.
+
+    ``workspace.c`` defines the solver as global variables (one solver per process). This rewrite
+    turns every global into a member of the struct ``OsqpInstance`` (the arrays OSQP only reads,
+    :data:`OSQP_SHARED_ARRAYS`, stay shared ``const`` data, ``osqp_shared_<name>``), with
+
+    * ``osqp_instance_init(w)``: the members as ``workspace.c`` initialises the globals, the
+      struct objects' pointers bound to this instance's members, and the offsets of those
+      pointers recorded (checked against the number of references the initialisers make);
+    * ``osqp_instance_bind(w)``: after the struct was copied by value (an FMU state restored),
+      every recorded pointer moved by the distance between the copy and the original.
+
+    Raises
+    ------
+    BuildError
+        An unexpected line in ``workspace.c`` (another osqp release).
+    """
+    decls = _workspace_declarations(workspace_c)
+    names = {d["name"] for d in decls}
+    types = {d["name"]: d["type"] for d in decls}
+    ident = re.compile(r"\b(" + "|".join(sorted(names, key=len, reverse=True)) + r")\b")
+    member_lines, const_lines, init_lines, scan_lines, shared_lines = [], [], [], [], []
+    n_refs = 0
+    for d in decls:
+        t, name, size, init = d["type"], d["name"], d["size"], d["init"]
+        if size is not None:
+            if name in OSQP_SHARED_ARRAYS:
+                if init is None:
+                    raise BuildError(f"OSQP's generated workspace.c: shared array {name} has no initialiser")
+                const_lines.append(f"const {t} osqp_shared_{name}[{size}] = {{{init}}};")
+                shared_lines.append(f"extern const {t} osqp_shared_{name}[{size}];")
+                continue
+            member_lines.append(f"    {t} {name}[{size}];")
+            if init is None:
+                init_lines.append(f"    memset(w->{name}, 0, sizeof w->{name});")
+            else:
+                const_lines.append(f"static const {t} {name}_initial[{size}] = {{{init}}};")
+                init_lines.append(f"    memcpy(w->{name}, {name}_initial, sizeof w->{name});")
+            continue
+        member_lines.append(f"    {t} {name};")
+        if init is None:
+            raise BuildError(f"OSQP's generated workspace.c: struct object {name} has no initialiser")
+
+        def member(m: re.Match) -> str:
+            ref = m[1]
+            return f"({types[ref]} *)osqp_shared_{ref}" if ref in OSQP_SHARED_ARRAYS else f"w->{ref}"
+
+        refs = [r for r in ident.findall(init) if r not in OSQP_SHARED_ARRAYS]
+        n_refs += len(refs)
+        body = ident.sub(member, init)
+        init_lines.append(f"    w->{name} = ({t}){{{body}}};")
+        scan_lines.append(f"    scan(w, offsetof(OsqpInstance, {name}), sizeof w->{name});")
+    header = "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py from the workspace.c that osqp "
+            f"{OSQP_VERSION}'s code generation wrote",
+            " * for the controller's QP: every global of workspace.c is a member of OsqpInstance, so that each",
+            " * FMU instance has its own solver (the read-only patterns stay shared). */",
+            "#ifndef OSQP_INSTANCE_H",
+            "#define OSQP_INSTANCE_H",
+            "#include <stddef.h>",
+            '#include "types.h"',
+            '#include "algebra_impl.h"',
+            '#include "qdldl_interface.h"',
+            f"#define OSQP_INSTANCE_POINTERS {n_refs}",
+            "/* The read-only arrays, shared by every instance (OSQP_SHARED_ARRAYS of native_build.py). */",
+            *shared_lines,
+            "typedef struct {",
+            *member_lines,
+            "    /* where the pointers of the struct objects point to this instance's members */",
+            "    const void *bound_to;",
+            "    int n_pointers;",
+            "    size_t pointer_offset[OSQP_INSTANCE_POINTERS];",
+            "} OsqpInstance;",
+            "/* A fresh solver, as workspace.c defines it; 0, or -1 if the pointers were not all found. */",
+            "int osqp_instance_init(OsqpInstance *w);",
+            "/* After w was copied from another instance's memory: its pointers to its own members. */",
+            "void osqp_instance_bind(OsqpInstance *w);",
+            "#endif",
+            "",
+        ]
+    )
+    source = "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py: osqp's workspace per instance (osqp_instance.h) */",
+            "#include <stdint.h>",
+            "#include <string.h>",
+            '#include "osqp_instance.h"',
+            "",
+            *const_lines,
+            "",
+            "/* Record every pointer-sized word of a struct member that points into the instance. */",
+            "static void scan(OsqpInstance *w, size_t at, size_t size)",
+            "{",
+            "    uintptr_t lo = (uintptr_t)w, hi = lo + sizeof *w;",
+            "    for (size_t k = 0; k + sizeof(void *) <= size; k += sizeof(void *)) {",
+            "        uintptr_t p;",
+            "        memcpy(&p, (char *)w + at + k, sizeof p);",
+            "        if (p >= lo && p < hi && w->n_pointers < OSQP_INSTANCE_POINTERS)",
+            "            w->pointer_offset[w->n_pointers] = at + k;",
+            "        if (p >= lo && p < hi) ++w->n_pointers;",
+            "    }",
+            "}",
+            "",
+            "int osqp_instance_init(OsqpInstance *w)",
+            "{",
+            *init_lines,
+            "    w->n_pointers = 0;",
+            *scan_lines,
+            "    w->bound_to = w;",
+            "    return w->n_pointers == OSQP_INSTANCE_POINTERS ? 0 : -1;",
+            "}",
+            "",
+            "void osqp_instance_bind(OsqpInstance *w)",
+            "{",
+            "    if (w->bound_to == (const void *)w) return;",
+            "    uintptr_t from = (uintptr_t)w->bound_to, to = (uintptr_t)w;",
+            "    for (int k = 0; k < w->n_pointers; ++k) {",
+            "        uintptr_t p;",
+            "        memcpy(&p, (char *)w + w->pointer_offset[k], sizeof p);",
+            "        p = p - from + to;",
+            "        memcpy((char *)w + w->pointer_offset[k], &p, sizeof p);",
+            "    }",
+            "    w->bound_to = w;",
+            "}",
+            "",
+        ]
+    )
+    return {"osqp_instance.h": header.encode(), "osqp_instance.c": source.encode()}
+
+
+def _c_array(ctype: str, name: str, values: Sequence[float] | np.ndarray, per_line: int = 12) -> list[str]:
+    """A ``static const`` C array of ``values`` (doubles written to read back exactly)."""
+    flat = np.asarray(values).ravel()
+    fmt = _c_double if ctype == "double" else (lambda v: str(int(v)))
+    items = [fmt(float(v)) if ctype == "double" else fmt(v) for v in flat]
+    if not items:
+        items = ["0"]
+    rows = ["    " + ", ".join(items[i : i + per_line]) + "," for i in range(0, len(items), per_line)]
+    return [f"static const {ctype} {name}[{max(len(flat), 1)}] = {{", *rows, "};"]
+
+
+def qp_layout_header(qp: object) -> str:
+    """``mpc_qp_layout.h``: the fixed sparsity layout of the controller's QP (:class:`fmu_src.mpc.qp_layout.QpLayout`).
+
+    ``qp`` is the :class:`fmu_src.mpc.qp.LtvMpcQp` of the parameters' defaults. Besides the sizes,
+    offsets, row ranges and the index maps ``pos_A``, ``pos_B``, ``pos_K``, the header gives the
+    constant values of ``A``: most are fixed numbers, and the rate rows' coefficients are
+    ``+-1 / dt_j`` of the grid, which the C computes from its own parameters (recorded as the
+    node ``j`` and the sign; found by building the layout for two grids and comparing).
+    """
+    from fmu_src.mpc.qp_layout import QpLayout
+
+    L = qp.layout
+    N = L.N
+    dt_a = np.ldexp(1.0, -(np.arange(N) + 1))  # 1 / dt_j = 2^(j + 1): exact, and distinct per node
+    make = partial(QpLayout, L.n_x, L.n_u, N, qp.soft_index, qp.soft_scale, L.n_ko, (0, 1, 2), tuple(L.soft_rate))
+    A_a, A_b = make(dt=dt_a).A, make(dt=2.0 * dt_a).A
+    if not (np.array_equal(A_a.indptr, L.A.indptr) and np.array_equal(A_a.indices, L.A.indices)):
+        raise BuildError("the QP layout's pattern depends on the grid's step lengths: the native QP cannot hold it")
+    varies = A_a.data != A_b.data
+    dt_node = np.where(varies, np.log2(np.abs(np.where(varies, A_a.data, 1.0))).round().astype(int) - 1, -1)
+    dt_sign = np.where(varies, np.sign(A_a.data), 0).astype(int)
+    const = np.where(varies, 0.0, L.A.data)
+    placeholders = np.zeros(L.A.nnz, bool)
+    for pos in (L.pos_A, L.pos_B, L.pos_K):
+        placeholders[np.asarray(pos).ravel()] = True
+    const[placeholders] = 0.0
+    P = L.cost_matrix(qp._Q, qp._R, qp._P_N, 1.0, 1.0)
+    if P.nnz != np.count_nonzero(P.diagonal()) or (P.indices != np.repeat(np.arange(L.n_z), np.diff(P.indptr))).any():
+        raise BuildError("the QP's cost matrix of the defaults is not diagonal: the native QP cannot hold it")
+    macros = {
+        "QP_N": N,
+        "QP_NX": L.n_x,
+        "QP_NU": L.n_u,
+        "QP_NSOFT": L.n_soft,
+        "QP_NKO": L.n_ko,
+        "QP_NZ": L.n_z,
+        "QP_NC": L.n_c,
+        "QP_NNZ_A": L.A.nnz,
+        "QP_NNZ_P": P.nnz,
+        "QP_IX": L.ix,
+        "QP_IU": L.iu,
+        "QP_ISL": L.isl,
+        "QP_IA": L.ia,
+        "QP_R_DYN0": L.r_dyn[0],
+        "QP_R_DYN1": L.r_dyn[1],
+        "QP_R_U0": L.r_u[0],
+        "QP_R_U1": L.r_u[1],
+        "QP_R_SOFT0": L.r_soft[0],
+        "QP_R_SOFT1": L.r_soft[1],
+        "QP_R_KO0": L.r_ko[0],
+        "QP_R_KO1": L.r_ko[1],
+        "QP_R_SLACK0": L.r_slack[0],
+        "QP_R_SLACK1": L.r_slack[1],
+    }
+    return "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py from fmu_src/mpc/qp_layout.py (QpLayout) for the",
+            " * parameters' defaults: the QP's sizes, row ranges, index maps and constant values. */",
+            "#ifndef MPC_QP_LAYOUT_H",
+            "#define MPC_QP_LAYOUT_H",
+            *(f"#define {k} {int(v)}" for k, v in macros.items()),
+            *_c_array("int", "qp_soft_index", qp.soft_index),
+            *_c_array("double", "qp_soft_scale", qp.soft_scale),
+            *_c_array("int", "qp_soft_rate", L.soft_rate.astype(int)),
+            "/* positions in A's CSC values of -Ad_j (j = 1..N-1), -Bd_j and the keep-out normals */",
+            *_c_array("int", "qp_pos_A", L.pos_A),
+            *_c_array("int", "qp_pos_B", L.pos_B),
+            *_c_array("int", "qp_pos_K", L.pos_K),
+            "/* A's constant values; where qp_A_dt_sign is +-1 the value is qp_A_dt_sign / dt[qp_A_dt_node] */",
+            *_c_array("double", "qp_A_const", const),
+            *_c_array("signed char", "qp_A_dt_sign", dt_sign, 40),
+            *_c_array("short", "qp_A_dt_node", dt_node, 40),
+            "/* the variable of each diagonal entry of P (the pattern of the defaults' weights) */",
+            *_c_array("int", "qp_P_var", P.indices),
+            "#endif",
+            "",
+        ]
+    )
+
+
+_OSQP_DATE = re.compile(rb"autogenerated by OSQP on [^\n]*")
+
+
+def generated_osqp_solver(qp: object) -> dict[str, bytes]:
+    """OSQP's C for the QP ``qp`` (a set-up :class:`fmu_src.mpc.qp.LtvMpcQp`), flat, with the per-instance workspace.
+
+    ``codegen(..., parameters="matrices")`` of the installed osqp (offline: the sources ship inside
+    the package) writes the solver's sources and ``workspace.c``; ``workspace.c`` becomes
+    ``osqp_instance.c/.h`` (:func:`osqp_instance_sources`); the example ``emosqp.c`` and the
+    Python wrapper are left out.
+
+    Raises
+    ------
+    BuildError
+        Another osqp release than :data:`OSQP_VERSION`, or the generation failed.
+    """
+    import osqp
+
+    version = getattr(osqp, "__version__", "?")
+    if version != OSQP_VERSION:
+        raise BuildError(
+            f"the native controller's solver is generated with osqp {OSQP_VERSION} (its workspace layout is "
+            f"rewritten per instance); this is osqp {version}: install osqp=={OSQP_VERSION}"
+        )
+    files: dict[str, bytes] = {}
+    with tempfile.TemporaryDirectory(prefix="uav_osqp_codegen_") as tmp:
+        gen = Path(tmp) / "gen"
+        try:
+            qp.solver.codegen(str(gen), parameters="matrices", force_rewrite=True, compile=False, extension_name=None)
+        except Exception as e:  # noqa: BLE001 - osqp raises several kinds; the build says which
+            raise BuildError(f"OSQP's code generation failed: {type(e).__name__}: {e}") from None
+        for path in sorted([*(gen / "src").glob("*.c"), *(gen / "inc").rglob("*.h"), gen / "osqp_configure.h"]):
+            if path.name in files:
+                raise BuildError(f"OSQP's generated sources hold two files named {path.name}")
+            # No generation date: the same QP gives the same sources (and GUID).
+            files[path.name] = _OSQP_DATE.sub(b"generated by OSQP", path.read_bytes())
+        files.update(osqp_instance_sources((gen / "workspace.c").read_text(encoding="utf-8")))
+    return files
+
+
+def controller_constants_header() -> str:
+    """``controller_constants.h``: the constants of ``fmu_src/mpc`` the C controller uses, from the Python.
+
+    Status codes and their descriptions (:mod:`fmu_src.mpc.status`), the obstacle slots
+    (:mod:`fmu_src.mpc.slots`), the plan outputs and waypoints (:mod:`fmu_src.mpc.settings`), the
+    slack weights (:mod:`fmu_src.mpc.protection`), the recovery law (:mod:`fmu_src.mpc.fallback`),
+    the guidance's default gains (:class:`fmu_src.mpc.guidance.GuidanceConfig`) and the SDC model's
+    Taylor threshold (:mod:`fmu_src.mpc.sdc`).
+    """
+    from dataclasses import fields as dc_fields
+
+    from fmu_src.mpc import fallback, guidance, protection, sdc, settings, slots, status
+
+    gains = {f.name: f.default for f in dc_fields(guidance.GuidanceConfig) if f.name.endswith(("_gain", "_max"))}
+    st = status.Status
+    lines = [
+        "/* Written by fmu_src/export/native_build.py from fmu_src/mpc (status, slots, settings, protection,",
+        " * fallback, guidance, sdc). */",
+        "#ifndef CONTROLLER_CONSTANTS_H",
+        "#define CONTROLLER_CONSTANTS_H",
+        f"#define PLAN_POINTS {settings.PLAN_POINTS}",
+        f"#define MAX_WAYPOINTS {settings.MAX_WAYPOINTS}",
+        f"#define MAX_OBSTACLES {slots.MAX_OBSTACLES}",
+        f"#define N_OBS_FIELDS {slots.N_OBS_FIELDS}",
+        f"#define KIND_SPHERE {slots.KIND_SPHERE}",
+        f"#define KIND_CYLINDER {slots.KIND_CYLINDER}",
+        *_c_array("double", "slot_column_min", [slots.COLUMN_RANGES[c][0] for c in slots.REAL_COLUMNS]),
+        *_c_array("double", "slot_column_max", [slots.COLUMN_RANGES[c][1] for c in slots.REAL_COLUMNS]),
+        "static const char *const slot_real_columns[] = {" + ", ".join(_c_string(c) for c in slots.REAL_COLUMNS) + "};",
+        f"#define SLACK_WEIGHT_QUAD {_c_double(protection.SLACK_WEIGHT[0])}",
+        f"#define SLACK_WEIGHT_LIN {_c_double(protection.SLACK_WEIGHT[1])}",
+        f"#define RECOVERY_OMEGA {_c_double(fallback.RECOVERY_OMEGA)}",
+        f"#define RECOVERY_ZETA {_c_double(fallback.RECOVERY_ZETA)}",
+        f"#define RECOVERY_SPEED_GAIN {_c_double(fallback.RECOVERY_SPEED_GAIN)}",
+        f"#define GUIDANCE_HEADING_GAIN {_c_double(gains['heading_gain'])}",
+        f"#define GUIDANCE_ALTITUDE_GAIN {_c_double(gains['altitude_gain'])}",
+        f"#define SDC_TAYLOR_BELOW {_c_double(sdc.TAYLOR_BELOW)}",
+        *(f"#define STATUS_{s.name} ({int(s)})" for s in st),
+        f"#define STATUS_MIN ({min(int(s) for s in st)})",
+        f"#define STATUS_MAX ({max(int(s) for s in st)})",
+        "/* Status descriptions, indexed by code - STATUS_MIN */",
+        "static const char *const status_descriptions[] = {"
+        + ", ".join(_c_string(st(k).description) for k in range(min(st), max(st) + 1))
+        + "};",
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def nn_weights_header(nn: object) -> str:
+    """``nn_weights.h``: the network of prediction models 1 and 2 (an :class:`fmu_src.mpc.nn.NnModel`) as C data.
+
+    The weights are those the pythonfmu FMU would load: the ``.npz`` given to ``build_fmu.py --nn``,
+    or the shipped default weights. Inference only: layer sizes, weights, biases, the
+    normalisation, the kind, and the airframe the network was trained for (checked at
+    initialisation as :func:`fmu_src.mpc.prediction.checked_network` does).
+    """
+    from fmu_src.mpc.nn import N_IN, N_OUT
+
+    sizes = list(nn.layer_sizes)
+    lines = [
+        "/* Written by fmu_src/export/native_build.py from the network's .npz (fmu_src/mpc/nn.py NnModel). */",
+        "#ifndef NN_WEIGHTS_H",
+        "#define NN_WEIGHTS_H",
+        f"#define NN_WEIGHTS_KIND {'NN_FULL' if nn.kind == 'full' else 'NN_RESIDUAL'}",
+        f"#define NN_LAYERS {len(nn.weights)}",
+        f"#define NN_IN {N_IN}",
+        f"#define NN_OUT {N_OUT}",
+        f"#define NN_MAX_WIDTH {max(sizes)}",
+        *_c_array("int", "nn_sizes", sizes),
+    ]
+    for i, (W, b) in enumerate(zip(nn.weights, nn.biases)):
+        lines += _c_array("double", f"nn_w{i}", W, 6) + _c_array("double", f"nn_b{i}", b, 6)
+    layers = range(len(nn.weights))
+    lines += [
+        "static const double *const nn_weights[NN_LAYERS] = {" + ", ".join(f"nn_w{i}" for i in layers) + "};",
+        "static const double *const nn_biases[NN_LAYERS] = {" + ", ".join(f"nn_b{i}" for i in layers) + "};",
+        *_c_array("double", "nn_in_mean", nn.in_mean, 7),
+        *_c_array("double", "nn_in_std", nn.in_std, 7),
+        *_c_array("double", "nn_out_mean", nn.out_mean, 6),
+        *_c_array("double", "nn_out_std", nn.out_std, 6),
+        "/* mass, J_xx, J_yy, J_zz, g, rho, CdA_x, CdA_y, CdA_z of the training data's airframe */",
+        *_c_array(
+            "double",
+            "nn_trained_for",
+            [getattr(nn.params, n) for n in ("mass", "J_xx", "J_yy", "J_zz", "g", "rho", "CdA_x", "CdA_y", "CdA_z")],
+            9,
+        ),
+        "#endif",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _type_indices(table: Sequence) -> dict[str, int]:
+    """Each variable's index in the array of its type, as :func:`variables_header` numbers them."""
+    counts: dict[str, int] = {}
+    out = {}
+    for v in table:
+        out[v.name] = counts.get(v.type, 0)
+        counts[v.type] = out[v.name] + 1
+    return out
+
+
+def controller_io_header(spec: FmuSpec) -> str:
+    """``controller_io.h``: where the controller model finds its repeated variables in the typed value arrays.
+
+    The waypoints (``wpJJ_n_a``, ``wpJJ_fly_over``), the obstacle slots (``obsI_<column>``), the
+    state and wind inputs, the commands and the plan points, by the variable table's names
+    (:mod:`fmu_src.fmi.variables`, :mod:`fmu_src.mpc.slots`, :mod:`plant.state`).
+    """
+    from fmu_src.fmi.variables import WIND_INPUTS
+    from fmu_src.mpc.settings import MAX_WAYPOINTS, PLAN_POINTS
+    from fmu_src.mpc.slots import MAX_OBSTACLES, SLOT_COLUMNS
+    from plant.state import INPUT_NAMES, STATE_NAMES
+
+    idx = _type_indices(spec.table)
+    types = {v.name: v.type for v in spec.table}
+
+    def of(names: Sequence[str], kind: str) -> list[int]:
+        wrong = [n for n in names if types.get(n) != kind]
+        if wrong:
+            raise BuildError(f"{spec.model_name}: variables {wrong} are not {kind} variables of the table")
+        return [idx[n] for n in names]
+
+    wp = [f"wp{j:02d}_n_{a}" for j in range(MAX_WAYPOINTS) for a in "xyz"]
+    slot_real = [f"obs{i}_{c}" for i in range(MAX_OBSTACLES) for c in SLOT_COLUMNS[2:]]
+    plan = [f"plan{j:02d}_n_{a}" for j in range(PLAN_POINTS) for a in "xyz"]
+    return "\n".join(
+        [
+            "/* Written by fmu_src/export/native_build.py from fmu_src/fmi/variables.py: the controller's repeated",
+            " * variables, as indices into the typed arrays of ModelValues. */",
+            "#ifndef CONTROLLER_IO_H",
+            "#define CONTROLLER_IO_H",
+            *_c_array("int", "io_wp_r", of(wp, "Real")),
+            *_c_array("int", "io_wp_fly_over_i", of([f"wp{j:02d}_fly_over" for j in range(MAX_WAYPOINTS)], "Integer")),
+            *_c_array("int", "io_obs_active_b", of([f"obs{i}_active" for i in range(MAX_OBSTACLES)], "Boolean")),
+            *_c_array("int", "io_obs_kind_i", of([f"obs{i}_kind" for i in range(MAX_OBSTACLES)], "Integer")),
+            *_c_array("int", "io_obs_real_r", of(slot_real, "Real")),
+            *_c_array("int", "io_state_r", of(list(STATE_NAMES), "Real")),
+            *_c_array("int", "io_wind_r", of([v.name for v in WIND_INPUTS], "Real")),
+            *_c_array("int", "io_command_r", of(list(INPUT_NAMES), "Real")),
+            *_c_array("int", "io_plan_r", of(plan, "Real")),
+            "#endif",
+            "",
+        ]
+    )
+
+
+def controller_generated_files(nn_weights: Path | None = None) -> dict[str, bytes]:
+    """The generated sources of the native controller, by file name.
+
+    From the Python controller of the parameters' defaults (:func:`fmu_src.fmi.config.build_controller`):
+    OSQP's solver for its QP (:func:`generated_osqp_solver`: the sparsity pattern and the KKT
+    factorisation's ordering, so ``horizon_steps`` is fixed to its default), the QP layout
+    (:func:`qp_layout_header`); the constants (:func:`controller_constants_header`), the
+    variable indices (:func:`controller_io_header`), the network of prediction models 1 and 2
+    (:func:`nn_weights_header`: ``nn_weights``, else the shipped default weights, as the pythonfmu
+    FMU loads them) and the compiled kernels' source ``fmu_src/mpc/native/mpc_kernels.c``.
+
+    Raises
+    ------
+    BuildError
+        The weights are not usable, or as :func:`generated_osqp_solver`.
+    """
+    from fmu_src.fmi.config import build_controller
+    from fmu_src.mpc import kernels
+    from fmu_src.mpc.nn import NnModel, NnWeightsError, load_default
+
+    try:
+        nn = load_default() if nn_weights is None else NnModel.load(nn_weights)
+    except (OSError, NnWeightsError) as e:
+        raise BuildError(f"the native controller's network weights {nn_weights or 'default'}: {e}") from None
+    ctrl = build_controller({}, None, None)
+    files = generated_osqp_solver(ctrl.qp)
+    files["mpc_qp_layout.h"] = qp_layout_header(ctrl.qp).encode()
+    files["controller_constants.h"] = controller_constants_header().encode()
+    files["controller_io.h"] = controller_io_header(SPECS["controller"]).encode()
+    files["nn_weights.h"] = nn_weights_header(nn).encode()
+    files["mpc_kernels.c"] = kernels.SOURCE.read_bytes()
+    return files
+
+
 #: Headers a model's sources need besides the table, written at build time, by spec key.
 _GENERATED = {"plant": {"plant_constants.h": plant_constants_header, "numpy_ziggurat.h": ziggurat_header}}
 
 
 def has_native_model(spec: FmuSpec) -> bool:
-    """Whether ``spec`` has a C model for the native build (the controller's C port comes later)."""
+    """Whether ``spec`` has a C model for the native build."""
     return bool(spec.native_sources)
 
 
-def native_sources(spec: FmuSpec) -> dict[str, bytes]:
-    """Every file of ``sources/`` but ``fmu_guid.h``, by file name.
+def native_sources(spec: FmuSpec, nn_weights: Path | None = None) -> dict[str, bytes]:
+    """Every file of ``sources/`` but ``fmu_guid.h``, by file name (``nn_weights``: the controller's network).
 
     Raises
     ------
@@ -336,6 +843,12 @@ def native_sources(spec: FmuSpec) -> dict[str, bytes]:
     files["fmu_variables.h"] = variables_header(spec).encode()
     for name, make in _GENERATED.get(spec.key, {}).items():
         files[name] = make().encode()
+    if spec.key == "controller":
+        generated = controller_generated_files(nn_weights)
+        clash = sorted(set(generated) & set(files))
+        if clash:
+            raise BuildError(f"{spec.fmu_name}: generated sources {clash} clash with the hand-written ones")
+        files.update(generated)
     return dict(sorted(files.items()))
 
 
@@ -439,8 +952,10 @@ def guid_of(model_description: bytes) -> str:
     return ET.fromstring(model_description).get("guid", "")
 
 
-def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
+def build_native_fmu(spec: FmuSpec, out_dir: Path, nn_weights: Path | None = None) -> Path:
     """Build ``<out_dir>/<model>.fmu`` natively: the binary for this machine, its sources, the model description.
+
+    ``nn_weights``: the controller's network weights (``--nn``; default: the shipped ones).
 
     Returns
     -------
@@ -453,7 +968,7 @@ def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
         No native model, a missing source, no C compiler, a failed compile, or an FMU that
         fmpy's validation rejects.
     """
-    files = native_sources(spec)
+    files = native_sources(spec, nn_weights)
     xml = native_model_description(spec, files)
     guid = guid_of(xml)
     files = dict(files)
@@ -480,6 +995,9 @@ def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
             "numpy": np.__version__,
             "built_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         }
+        if nn_weights is not None and spec.key == "controller":
+            data = Path(nn_weights).read_bytes()
+            info["nn_weights"] = {"file": Path(nn_weights).name, "sha256": hashlib.sha256(data).hexdigest()}
         members = {
             "modelDescription.xml": xml,
             f"binaries/{folder}/{spec.model_name}{suffix}": binary.read_bytes(),
@@ -501,8 +1019,12 @@ def build_native_fmu(spec: FmuSpec, out_dir: Path) -> Path:
     return dest
 
 
-def build_native_fmus(out_dir: Path, which: Sequence[str] = ("plant",)) -> dict[str, Path]:
+def build_native_fmus(
+    out_dir: Path, which: Sequence[str] = ("controller", "plant"), nn_weights: Path | None = None
+) -> dict[str, Path]:
     """Build the native FMUs ``which`` (keys of :data:`~fmu_src.export.specs.SPECS`) into ``out_dir``.
+
+    ``nn_weights``: the controller's network weights (default: the shipped ones).
 
     Returns
     -------
@@ -517,7 +1039,7 @@ def build_native_fmus(out_dir: Path, which: Sequence[str] = ("plant",)) -> dict[
     unknown = [k for k in which if k not in SPECS]
     if unknown:
         raise BuildError(f"unknown FMU(s) {unknown}; choose from {sorted(SPECS)}")
-    return {k: build_native_fmu(SPECS[k], Path(out_dir)) for k in which}
+    return {k: build_native_fmu(SPECS[k], Path(out_dir), nn_weights) for k in which}
 
 
 def _validate(fmu: Path) -> None:
@@ -532,7 +1054,11 @@ def _validate(fmu: Path) -> None:
 
 
 def native_is_stale(info: Mapping, spec: FmuSpec) -> bool:
-    """Whether a native FMU with this ``build_info.json`` is older than its sources (or not buildable now)."""
+    """Whether a native FMU with this ``build_info.json`` is older than its sources (or not buildable now).
+
+    The controller's sources include its generated solver (regenerated here, about 2 s); a controller
+    built with other network weights than the shipped ones (``--nn``) counts as stale.
+    """
     try:
         return info.get("source_sha256") != native_digest(native_sources(spec))
     except BuildError:
