@@ -59,7 +59,9 @@ def test_get_set_state_reproduces_the_outputs(fmus):
         _loop(c, p, 0, 30)  # to t1 = 3 s
         sc, sp = c.fmu.getFMUstate(), p.fmu.getFMUstate()
         first = _loop(c, p, 30, 60)  # to t2 = 6 s: the avoidance manoeuvre is under way
-        assert np.any(first[:, len(p.outputs) + c.outputs.index("avoidance_active")] > 0.5)
+        keep_out = first[:, len(p.outputs) + c.outputs.index("avoidance_active")] > 0.5
+        resolving = first[:, len(p.outputs) + c.outputs.index("daa_kind")] > 0.5  # well clear (or both)
+        assert np.any(keep_out | resolving)
         c.fmu.setFMUstate(sc)
         p.fmu.setFMUstate(sp)
         again = _loop(c, p, 30, 60)
