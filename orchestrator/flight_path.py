@@ -312,7 +312,7 @@ def turns(
     band, hold : float
         Settling band (m) and hold time (s).
     avoiding : numpy.ndarray, shape (n,), optional
-        The controller's ``avoidance_active`` per row (:attr:`Turn.avoiding`).
+        Rows on which the controller avoids (keep-out binding or a resolution flown; :attr:`Turn.avoiding`).
 
     Returns
     -------
@@ -409,7 +409,7 @@ def leg_cross_track(
     band, hold : float
         Settling band (m) and hold time (s).
     avoiding : numpy.ndarray, shape (n,), optional
-        The controller's ``avoidance_active`` per row (:attr:`Turn.avoiding`).
+        Rows on which the controller avoids (keep-out binding or a resolution flown; :attr:`Turn.avoiding`).
 
     Returns
     -------

@@ -104,6 +104,15 @@ def _max(values: list) -> float | None:
     return max(vals) if vals else None
 
 
+def manoeuvring(ac: AircraftRecord) -> np.ndarray:
+    """Rows on which the controller avoids: its keep-out binds (``avoidance_active``) or it flies a
+    well-clear resolution (``daa_kind`` > 0; absent from records of controllers without the layer)."""
+    active = ac.signal("avoidance_active") > 0.5
+    if "daa_kind" in ac.controller_names:
+        active |= ac.signal("daa_kind") > 0.5
+    return active
+
+
 def flight_path_metrics(ac: AircraftRecord, t: np.ndarray) -> dict:
     """Turns, cross-track error per leg, airspeed band and limit exceedances of one aircraft.
 
@@ -139,7 +148,7 @@ def flight_path_metrics(ac: AircraftRecord, t: np.ndarray) -> dict:
     courses = fp.leg_courses(start, ac.waypoints_ned)
     p_n = np.column_stack([ac.signal(n) for n in ("p_n_x", "p_n_y")])
     e_line = fp.leg_line_error(p_n, wp, start, ac.waypoints_ned)
-    turns = fp.turns(t, wp, fp.track_angle(v_n), phi, e_line, courses, avoiding=ac.signal("avoidance_active"))
+    turns = fp.turns(t, wp, fp.track_angle(v_n), phi, e_line, courses, avoiding=manoeuvring(ac))
     legs = fp.leg_cross_track(t, wp, e, len(courses))
     params = controller_parameter_values(ac)
     band = asdict(fp.speed_band(t, ac.signal("airspeed"), fp.ground_speed(v_n), params["speed_cmd"]))
@@ -236,8 +245,8 @@ def aircraft_metrics(
         flown = float(np.sum(steps[:k_last]))
     legs = np.vstack([p[:1], ac.waypoints_ned]) if len(ac.waypoints_ned) else p[:1]
     planned = float(np.sum(np.linalg.norm(np.diff(legs, axis=0), axis=1)))
-    avoiding = ac.signal("avoidance_active")[1:] > 0.5
-    # The manoeuvre: from the first to the last sample with avoidance active.
+    avoiding = manoeuvring(ac)[1:]
+    # The manoeuvre: from the first to the last sample with avoidance active or a resolution flown.
     if np.any(avoiding):
         a0, a1 = np.nonzero(avoiding)[0][[0, -1]]
         manoeuvre = speed[1:][a0 : a1 + 1]
@@ -353,7 +362,69 @@ def _passed(seen: enc.EncounterClass, x: _Track, y: _Track, k: int) -> str:
     return "right" if right > 0.0 else "left"
 
 
-def _moving_pair(t: np.ndarray, a: _Track, b: _Track, safety: tuple[float, float]) -> dict:
+#: The classes in which the ownship (``a``) gives way; in the others but head-on, ``b`` does.
+_A_GIVES_WAY = (enc.EncounterClass.CONVERGING_RIGHT, enc.EncounterClass.OVERTAKING)
+
+
+def _rule(
+    seen_a: enc.EncounterClass, a: _Track, b: _Track, k: int, gave_way: list[str], avoids: tuple[bool, bool]
+) -> dict:
+    """The rules of the air (14 CFR 91.113, SERA.3210) for one pair in conflict, judged at row ``k``.
+
+    ``seen_a`` is the class ``a`` saw at detection; ``gave_way`` the names that deviated (see
+    :func:`encounter_metrics`); ``avoids``: whether ``a`` and ``b`` avoid (an intruder never gives
+    way, nor an aircraft declared ``avoid = false``). Head-on: the two pass left of each other
+    (both turned right). Converging: the aircraft that has the other on its right passes behind
+    it; overtaking: the overtaker passes right of the other. The give-way aircraft is judged where
+    it passed only when it avoids (an intruder that holds its course gives the stand-on aircraft
+    the right to act, any side).
+
+    Returns
+    -------
+    dict
+        ``give_way`` (names that the rule asks to give way), ``stand_on`` (name or None),
+        ``rule_followed`` (bool; None without a conflict), ``stand_on_moved`` (the stand-on
+        aircraft deviated although the other gave way: judged over the whole scenario by
+        :func:`suite_row`, as a third aircraft may have made it move) and ``rule`` (in words).
+    """
+    none = {"give_way": [], "stand_on": None, "rule_followed": None, "stand_on_moved": False}
+    if seen_a == enc.EncounterClass.NO_CONFLICT:
+        return {**none, "rule": "no conflict"}
+    avoids = {a.name: avoids[0], b.name: avoids[1]}
+    if seen_a == enc.EncounterClass.HEAD_ON:
+        side = _passed(seen_a, a, b, k)
+        duty = [n for n, on in avoids.items() if on]
+        turned = [n for n in duty if n in gave_way]
+        ok = side == "left" or not turned  # a vertical resolution, or no manoeuvre, turns neither way
+        if not turned:
+            why = f"nobody turned, passed {side} of each other"
+        elif ok:
+            why = f"{' and '.join(turned)} turned right, passed left of each other"
+        else:
+            why = f"{' and '.join(turned)} turned, passed right of each other: a left turn"
+        return {**none, "give_way": duty, "rule_followed": ok, "rule": f"head-on: {why}"}
+    g, s_ = (a, b) if seen_a in _A_GIVES_WAY else (b, a)
+    seen_g = seen_a if g is a else seen_a.mirrored
+    converging = seen_a in _CROSSING
+    wanted = "behind" if converging else "right"
+    what = "converging" if converging else "overtaking"
+    out = {**none, "give_way": [g.name], "stand_on": s_.name}
+    if not avoids[g.name]:
+        return {**out, "rule_followed": True, "rule": f"{what}: {g.name} (no avoidance) did not give way"}
+    where = _passed(seen_g, g, s_, k)
+    ok = where == wanted
+    moved = s_.name in gave_way and g.name in gave_way
+    return {
+        **out,
+        "rule_followed": ok,
+        "stand_on_moved": moved,
+        "rule": f"{what}: {g.name} gave way and passed {where} {s_.name}" + ("" if ok else f" (must pass {wanted})"),
+    }
+
+
+def _moving_pair(
+    t: np.ndarray, a: _Track, b: _Track, safety: tuple[float, float], avoids: tuple[bool, bool] = (True, False)
+) -> dict:
     """Separation, DO-365 well clear, encounter class and who gave way, for two moving participants.
 
     ``a`` is the ownship (an aircraft), ``b`` an aircraft or an intruder. See
@@ -397,6 +468,7 @@ def _moving_pair(t: np.ndarray, a: _Track, b: _Track, safety: tuple[float, float
             "gave_way": gave_way,
             "passer": x.name,
             "passed": _passed(seen_x, x, y, k_h),
+            **_rule(seen_a, a, b, k_h, gave_way, avoids),
         }
     )
     return out
@@ -453,13 +525,13 @@ def encounter_metrics(result: RunResult) -> list[dict]:
     acs = result.aircraft
     for i, a in enumerate(acs):
         for b in acs[i + 1 :]:
-            pair = _moving_pair(t, tracks[a.name], tracks[b.name], safety)
+            pair = _moving_pair(t, tracks[a.name], tracks[b.name], safety, (a.avoid, b.avoid))
             out.append({"a": a.name, "b": b.name, "kind": "aircraft", "avoiding": a.avoid or b.avoid, **pair})
         p_a = tracks[a.name].p_n
         for o in result.objects:
             head = {"a": a.name, "b": o.name, "kind": o.role, "avoiding": a.avoid}
             if o.role == "intruder":
-                pair = _moving_pair(t, tracks[a.name], _object_track(o.name, o.position, t), safety)
+                pair = _moving_pair(t, tracks[a.name], _object_track(o.name, o.position, t), safety, (a.avoid, False))
                 # The separations of an intruder are to its surface, like those of an obstacle.
                 d = o.position - p_a
                 h = np.maximum(np.linalg.norm(d[:, :2], axis=1) - o.radius, 0.0)
@@ -491,6 +563,7 @@ def run_metrics(result: RunResult) -> dict:
     return {
         "safety_distance": result.scenario.simulation.safety_distance,
         "safety_height": result.scenario.simulation.safety_height,
+        "well_clear_expected": result.scenario.simulation.well_clear,
         "pairs": encounter_metrics(result),
         "scenario": result.scenario.name,
         "stop_time": float(result.time[-1]),
@@ -646,6 +719,8 @@ def _pair_lines(pr: dict) -> list[str]:
         f"      {CLASS_LABELS[pr['class_a']]} for {pr['a']} ({pr['role_a'].lower().replace('_', ' ')}), "
         f"{CLASS_LABELS[pr['class_b']]} for {pr['b']} ({pr['role_b'].lower().replace('_', ' ')}), detected {detected}; "
         f"deviation from the mission {pr['deviation_a']:.0f} m / {pr['deviation_b']:.0f} m: {_gave_way(pr)}",
+        f"      rules of the air: {pr['rule']}"
+        + ({True: " (kept)", False: " (BROKEN)", None: ""}[pr["rule_followed"]]),
     ]
 
 
@@ -664,9 +739,12 @@ def suite_row(m: dict, avoid: bool) -> dict:
 
     With avoidance on, a scenario passes when no pair with an avoiding aircraft loses
     separation (enters the keep-out cylinder: inside the safety distance horizontally and the
-    safety height vertically at once), every aircraft reaches all its waypoints, its mean speed over
-    the manoeuvre is within 5 % of the command and no solver failure went unrecovered
-    (the trim fallback was never needed). With avoidance off it passes when at least
+    safety height vertically at once) or has an NMAC, no pair of moving participants enters the
+    DO-365 well-clear volume (unless the scenario declares ``simulation.well_clear = false``),
+    every pair in conflict kept the rules of the air (:func:`_rule`, :func:`_rule_held`; the
+    count is ``rules``, the broken ones ``rules_broken``), every aircraft reaches all its
+    waypoints, its mean speed over the manoeuvre is within 5 % of the command and no solver
+    failure went unrecovered (the trim fallback was never needed). With avoidance off it passes when at least
     one such pair loses separation: the scenario is a real conflict.
 
     Over the pairs with an avoiding aircraft, the row also gives the separations at the CPA
@@ -692,8 +770,13 @@ def suite_row(m: dict, avoid: bool) -> dict:
     unrecovered = sum(a["trim_fallbacks"] for a in m["aircraft"].values())
     failures = sum(a["solver_failures"] for a in m["aircraft"].values())
     extra = [a["extra_path_percent"] for a in m["aircraft"].values() if a.get("extra_path_percent") is not None]
+    judged = [p for p in moving if p["rule_followed"] is not None]
+    broken = [p for p in judged if not _rule_held(p, judged)]
+    wc_max = max((p["time_well_clear_violated"] for p in moving), default=None)
+    wc_ok = not m.get("well_clear_expected", True) or not wc_max
     if avoid:
-        ok = los == 0 and reached == total and speed_dev <= SPEED_BAND and unrecovered == 0
+        ok = los == 0 and nmac == 0 and reached == total and speed_dev <= SPEED_BAND and unrecovered == 0
+        ok = ok and wc_ok and not broken
     else:
         ok = los > 0
     return {
@@ -702,7 +785,10 @@ def suite_row(m: dict, avoid: bool) -> dict:
         "min_separation": min_sep,
         "loss_of_separation": los,
         "nmac": nmac,
-        "well_clear_violated_max": max((p["time_well_clear_violated"] for p in moving), default=None),
+        "well_clear_violated_max": wc_max,
+        "well_clear_expected": m.get("well_clear_expected", True),
+        "rules": f"{len(judged) - len(broken)}/{len(judged)}",
+        "rules_broken": [f"{p['a']}-{p['b']}: {p['rule']}" for p in broken],
         "min_tau_mod": min(taus, default=None),
         "min_horizontal_miss": min((p["horizontal_miss_distance"] for p in moving), default=None),
         "cpa_horizontal": None if worst is None else worst["horizontal_separation_at_cpa"],
@@ -719,6 +805,17 @@ def suite_row(m: dict, avoid: bool) -> dict:
     }
 
 
+def _rule_held(p: dict, pairs: list[dict]) -> bool:
+    """Pair ``p`` kept the rules of the air (:func:`_rule`): its give-way aircraft passed where the rule
+    says, and its stand-on aircraft did not manoeuvre as well, unless another pair of ``pairs`` asked
+    it to give way (three aircraft converging from three sides each give way to one of the others)."""
+    if not p["rule_followed"]:
+        return False
+    if not p["stand_on_moved"]:
+        return True
+    return any(p["stand_on"] in q["give_way"] for q in pairs if q is not p)
+
+
 def _encounter_cell(p: dict) -> str:
     """One pair in the suite table: ``a-b class: who gave way, where`` (class as ``a`` saw it)."""
     who = "+".join(p["gave_way"]) or "nobody"
@@ -731,31 +828,38 @@ def format_suite(rows: list[dict], avoid: bool) -> str:
     head = (
         "| scenario | UAVs | min sep [m] | LoS | NMAC | WC viol [s] | min tau_mod [s] | HMD [m] | CPA h/v [m] "
         "| waypoints | max speed dev [%] | max extra path [%] "
-        "| solver fail (unrecovered) | step p99 [ms] | RTF | encounters | "
+        "| solver fail (unrecovered) | step p99 [ms] | RTF | encounters | rules kept | "
         + ("pass" if avoid else "conflict shown")
         + " |"
     )
-    lines = [head, "|" + "---|" * 17]
+    lines = [head, "|" + "---|" * 18]
     for r in rows:
         if "error" in r:
             lines.append(f"| {r['scenario']} | error: {r['error']} |")
             continue
         extra = "-" if r["max_extra_path_percent"] is None else f"{r['max_extra_path_percent']:.1f}"
         cpa = "-" if r["cpa_horizontal"] is None else f"{r['cpa_horizontal']:.0f}/{r['cpa_vertical']:.0f}"
+        wcv = _dash(r["well_clear_violated_max"]) + ("" if r.get("well_clear_expected", True) else " (n/r)")
         lines.append(
             f"| {r['scenario']} | {r['aircraft']} | {r['min_separation']:.1f} | {r['loss_of_separation']} "
-            f"| {r['nmac']} | {_dash(r['well_clear_violated_max'])} | {_dash(r['min_tau_mod'])} "
+            f"| {r['nmac']} | {wcv} | {_dash(r['min_tau_mod'])} "
             f"| {_dash(r['min_horizontal_miss'])} | {cpa} "
             f"| {r['waypoints']} | {r['max_speed_deviation_percent']:.2f} | {extra} "
             f"| {r['solver_failures']} ({r['unrecovered_failures']}) | {r['step_p99_ms']:.1f} "
-            f"| {r['real_time_factor']:.1f} | {'; '.join(r['encounters']) or '-'} | {'yes' if r['pass'] else 'NO'} |"
+            f"| {r['real_time_factor']:.1f} | {'; '.join(r['encounters']) or '-'} | {r['rules']} "
+            f"| {'yes' if r['pass'] else 'NO'} |"
         )
     lines.append(
-        "\nWC viol: the longest time a pair spent inside the DO-365 well-clear volume; min tau_mod: the smallest "
+        "\nWC viol: the longest time a pair spent inside the DO-365 well-clear volume ((n/r): not required, the "
+        "scenario declares a geometry that cannot be kept well clear); min tau_mod: the smallest "
         "modified tau (0 inside DMOD); HMD: the smallest horizontal miss distance of a pair of aircraft or an "
         "aircraft and an intruder; CPA h/v: horizontal and vertical separation at the closest approach of the "
         "pair with the smallest separation; encounters: per pair, the class the first aircraft saw at detection, "
-        "who gave way (deviated most from the mission course) and where the first of them passed the other."
+        "who gave way (deviated most from the mission course) and where the first of them passed the other; "
+        "rules kept: the pairs in conflict that kept the rules of the air (head-on: both right; converging: the "
+        "give-way aircraft behind; overtaking: on the right; the stand-on aircraft held on when the other gave way). "
+        "Pass: no loss of separation, no NMAC, well clear where required, the rules kept, every waypoint reached, "
+        "the mean speed over the manoeuvre within 5 % and no unrecovered solver failure."
     )
     n_ok = sum(r["pass"] for r in rows)
     lines.append(f"\n{n_ok}/{len(rows)} scenarios " + ("pass" if avoid else "show a conflict with avoidance off"))

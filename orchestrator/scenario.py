@@ -18,6 +18,7 @@ Example::
 
     safety_distance = 152.4    # m, the keep-out cylinder's radius, for every controller and the metrics
     safety_height = 152.4      # m, its half-height around an aircraft, intruder or sphere obstacle
+    well_clear = true          # false: the geometry cannot be kept well clear (the suite then does not ask it)
 
     [[aircraft]]
     name = "uav1"
@@ -129,6 +130,9 @@ class Simulation:
     ``safety_distance`` and ``safety_height`` are the horizontal radius and the vertical
     half-height of the keep-out (:mod:`fmu_src.mpc.avoidance`), beyond an object's radius: every
     controller's parameters of the same names, and the metrics' loss of separation.
+    ``well_clear`` False declares a geometry that cannot be kept well clear of the DO-365 volume
+    (for example traffic first seen inside it): the suite's verdict then does not ask for it, and
+    the description should say why.
     """
 
     stop_time: float = 260.0
@@ -137,6 +141,7 @@ class Simulation:
     plant: str = "fmu"
     safety_distance: float = 152.4
     safety_height: float = 152.4
+    well_clear: bool = True
 
 
 @dataclass
@@ -545,7 +550,7 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
     description = data.get("description", "")
     if not isinstance(description, str) or len(description) > MAX_DESCRIPTION_LENGTH:
         c.fail("description", description, f"must be a string of at most {MAX_DESCRIPTION_LENGTH} characters")
-    sim_keys = {"stop_time", "step", "ordering", "plant", "safety_distance", "safety_height"}
+    sim_keys = {"stop_time", "step", "ordering", "plant", "safety_distance", "safety_height", "well_clear"}
     s = c.table(data.get("simulation", {}), "simulation", sim_keys)
     sim = Simulation()
     if "stop_time" in s:
@@ -560,6 +565,8 @@ def parse_scenario(data: dict, source: str = "<memory>") -> Scenario:
         sim.safety_distance = c.number(s["safety_distance"], "simulation.safety_distance", 0.0, 1e4)
     if "safety_height" in s:
         sim.safety_height = c.number(s["safety_height"], "simulation.safety_height", 0.0, 1e4)
+    if "well_clear" in s:
+        sim.well_clear = c.boolean(s["well_clear"], "simulation.well_clear")
     check_time_grid(sim.stop_time, sim.step, f"{source}: field 'simulation.stop_time'")
 
     ac_list = data["aircraft"]

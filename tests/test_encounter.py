@@ -370,9 +370,10 @@ def test_the_summary_and_the_suite_table_show_the_pairs() -> None:
     assert row["well_clear_violated_max"] == pytest.approx(44.9, abs=H) and row["min_tau_mod"] == 0.0
     assert row["min_horizontal_miss"] == 0.0 and (row["cpa_horizontal"], row["cpa_vertical"]) == (0.0, 0.0)
     assert row["encounters"] == ["uav1-intruder1 head-on: nobody"]
+    assert row["rules"] == "1/1" and "rules of the air: head-on: nobody turned" in s  # a collision, by no left turn
     table = format_suite([row], avoid=True)
     head, rule, line = table.splitlines()[:3]
-    assert head.count("|") == rule.count("|") == line.count("|") == 18
+    assert head.count("|") == rule.count("|") == line.count("|") == 19
     assert "| 44.9 | 0.0 | 0.0 | 0/0 |" in line and "uav1-intruder1 head-on: nobody" in line
 
 
@@ -396,25 +397,30 @@ def test_the_shipped_head_on_through_both_fmus(fmus) -> None:
 
 
 def test_a_crabbed_head_on_in_a_20_m_s_crosswind_stays_head_on(fmus) -> None:
-    """The shipped head-on with a 20 m/s wind from the east: uav1 crabs 15.5 deg into it to hold its leg, and
-    every row from 10 s until its avoidance starts classifies head-on from the recorded track."""
+    """The shipped head-on with a 20 m/s wind from the east: uav1 crabs into it, and the crab does not
+    change the class. The controller reports a head-on (turn right) over the whole conflict, the metrics classify
+    the recorded tracks at detection as head-on, uav1 passes left of the intruder (it turned right) and keeps the
+    rule; while it flies the resolution wings level, it crabs into the wind by the wind triangle."""
     scn = load_scenario("head_on")
     scn.simulation.plant = "python"
     for ac in scn.aircraft:
         ac.plant.update(wind_n_x=0.0, wind_n_y=-20.0, wind_n_z=0.0)
     res = run(scn, fmus["controller"], None, progress=False)
-    ac, intruder = res.aircraft[0], res.objects[0]
-    p = np.column_stack([ac.signal(n) for n in ("p_n_x", "p_n_y", "p_n_z")])
+    ac = res.aircraft[0]
     v = np.column_stack([ac.signal(n) for n in ("v_n_x", "v_n_y", "v_n_z")])
-    q = intruder.position
-    w = np.gradient(q, res.time, axis=0)
-    avoiding = np.nonzero((ac.signal("avoidance_active") > 0.5) | (ac.signal("daa_kind") > 0))[0]
-    rows = np.arange(int(10.0 / H), avoiding[0])
-    assert len(rows) > 100
-    crab = np.degrees(enc.wrap_angle(ac.signal("psi")[rows] - enc.track(v[rows])))
-    np.testing.assert_allclose(crab, math.degrees(math.asin(20.0 / V)), atol=1.0)  # heading east of the track
-    assert np.all(enc.classify(p[rows], v[rows], q[rows], w[rows]) == C.HEAD_ON)
-    assert encounter_metrics(res)[0]["class_a"] == "HEAD_ON"
+    conflict = np.nonzero(ac.signal("daa_conflict") > 0.5)[0]
+    assert conflict.size > 100
+    assert np.all(ac.signal("encounter_class")[conflict] == C.HEAD_ON)
+    assert np.all(ac.signal("ownship_role")[conflict] == R.TURN_RIGHT)
+    # Wings level while the resolution is flown: the aircraft holds a track and crabs.
+    psi, phi = ac.signal("psi"), ac.signal("phi")
+    held = [k for k in conflict if res.time[k] >= 15.0 and abs(phi[k]) < math.radians(2.0)]
+    crab = np.degrees(enc.wrap_angle(psi[held] - enc.track(v[held])))
+    # The wind triangle: the wind's component to the left of the track, 20 cos(chi), over the airspeed.
+    expected = np.degrees(np.arcsin(20.0 * np.cos(enc.track(v[held])) / ac.signal("airspeed")[held]))
+    np.testing.assert_allclose(crab, expected, atol=0.3)  # heading east of the track
+    pair = encounter_metrics(res)[0]
+    assert pair["class_a"] == "HEAD_ON" and pair["passed"] == "left" and pair["rule_followed"], pair["rule"]
 
 
 def _pixels_near(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 12) -> int:

@@ -305,12 +305,21 @@ def _run(name: str, fmus: dict, controller: dict, wind_from_deg: float | None, s
     "name, controller, wind_from_deg, stop_time, binding",
     [
         # The measured failure before the protections: 46.8 deg of bank (limit 45) at 79.7 s, 10.7 m/s of climb.
-        ("crossing_right", {"safety_distance": 1219.2}, None, 100.0, {"bank": math.radians(0.5), "climb": 1.0}),
+        # Collision avoidance alone (the well-clear layer off): the keep-out of 1219.2 m forces the hard
+        # manoeuvres the protections are for; with the layer on, the resolution starts at first sight and
+        # the keep-out never binds.
+        (
+            "crossing_right",
+            {"safety_distance": 1219.2, "daa_enabled": 0},
+            None,
+            100.0,
+            {"bank": math.radians(0.5), "climb": 1.0},
+        ),
         # The same with the airspeed and climb limits where this avoidance meets them (80.6 m/s and 9.7 m/s
         # without them): they bind, and hold.
         (
             "crossing_right",
-            {"safety_distance": 1219.2, "speed_max": 78.0, "vs_climb_max": 5.0},
+            {"safety_distance": 1219.2, "speed_max": 78.0, "vs_climb_max": 5.0, "daa_enabled": 0},
             None,
             100.0,
             {"airspeed_max": 1.5, "climb": 1.0},

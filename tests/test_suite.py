@@ -20,6 +20,9 @@ def test_scenario_is_flown_collision_free(fmus, name):
         if pair["avoiding"]:
             assert pair["min_separation"] >= safety, pair
             assert not pair["nmac"] and not pair["loss_of_separation"]
+            if "class_a" in pair:  # traffic: remained well clear (DO-365) and kept the rules of the air
+                assert pair["time_well_clear_violated"] == 0.0, pair
+                assert pair["rule_followed"] is not False, pair["rule"]
     for name_ac, a in m["aircraft"].items():
         assert a["waypoints_reached"] == a["waypoints_total"], (name_ac, a["waypoint_miss"])
         man = a["speed_manoeuvre"]
