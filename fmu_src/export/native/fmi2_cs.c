@@ -894,12 +894,17 @@ EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state)
             self->name, state);
         return fmi2Error;
     }
-    Model built;
+    /* The model is large (the controller's is about 1.3 MB): built on the heap, not the stack. */
+    Model *built = calloc(1, sizeof *built);
     char why[400];
-    memset(&built, 0, sizeof built);
-    if (record_problem(r, &built, why, sizeof why) != NULL) {
+    if (built == NULL) {
+        say(self, fmi2Error, "%s: fmi2SetFMUstate: out of memory; nothing changed", self->name);
+        return fmi2Error;
+    }
+    if (record_problem(r, built, why, sizeof why) != NULL) {
         say(self, fmi2Error, "%s: fmi2SetFMUstate: invalid %s state: %s; nothing changed", self->name, MODEL_IDENTIFIER,
             why);
+        free(built);
         return fmi2Error;
     }
     self->values = r->values;
@@ -909,8 +914,9 @@ EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state)
     self->initialised = r->initialised;
     self->failed_init = 0;
     self->phase = r->phase;
-    if (r->initialised) self->model = built;
+    if (r->initialised) self->model = *built;
     else memset(&self->model, 0, sizeof self->model);
+    free(built);
     return fmi2OK;
 }
 
@@ -1082,9 +1088,15 @@ EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[
             for (int k = 0; k < MODEL_NB; ++k) r->values.b[k] = *p++;
             for (int k = 0; k < MODEL_HIDDEN_REALS; ++k) r->hidden_r[k] = get_f(&p);
             for (int k = 0; k < MODEL_HIDDEN_WORDS; ++k) r->hidden_w[k] = get_u(&p, 8);
-            Model built;
-            memset(&built, 0, sizeof built);
-            if (record_problem(r, &built, why, sizeof why) == NULL) {
+            Model *built = calloc(1, sizeof *built); /* checked only, on the heap (see fmi2SetFMUstate) */
+            if (built == NULL) {
+                free(r);
+                say(self, fmi2Error, "%s: fmi2DeSerializeFMUstate: out of memory; nothing was done", self->name);
+                return fmi2Error;
+            }
+            const char *problem = record_problem(r, built, why, sizeof why);
+            free(built);
+            if (problem == NULL) {
                 r->magic = STATE_MAGIC;
                 r->next = self->states;
                 self->states = r;
