@@ -22,6 +22,7 @@ through them. Bit-identity holds because the C does the operations of the Python
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import math
 import re
 import subprocess
@@ -32,21 +33,23 @@ import numpy as np
 import pytest
 
 from fmu_src.export.native_build import CFLAGS
-from fmu_src.fmi.config import build_controller
+from fmu_src.fmi.config import build_controller, controller_config
 from fmu_src.mpc import controller as controller_mod
+from fmu_src.mpc import daa as daa_mod
 from fmu_src.mpc import gate as gate_mod
 from fmu_src.mpc import guidance as guid_mod
 from fmu_src.mpc import protection as prot_mod
 from fmu_src.mpc import settings as settings_mod
 from fmu_src.mpc import wind as wind_mod
+from fmu_src.mpc.avoidance import Obstacles
 from fmu_src.mpc.kernels import find_c_compiler
 from plant.integrators import RigidBodyPlant
 from plant.params import AirframeParams
 from plant.state import N_X, STATES
 
 NATIVE = Path(__file__).resolve().parent.parent / "fmu_src" / "export" / "native"
-SOURCES = ("guidance.c", "gate.c", "protection.c", "wind.c", "rigid_body.c")
-HEADERS = ("guidance.h", "gate.h", "protection.h", "wind.h")
+SOURCES = ("guidance.c", "gate.c", "protection.c", "wind.c", "rigid_body.c", "daa.c")
+HEADERS = ("guidance.h", "gate.h", "protection.h", "wind.h", "daa.h")
 P = AirframeParams()
 DP = ctypes.POINTER(ctypes.c_double)
 MSG = 512
@@ -107,6 +110,40 @@ class EnvelopeLimits(ctypes.Structure):
     ]
 
 
+class DaaConfig(ctypes.Structure):
+    """daa.h DaaConfig."""
+
+    _fields_ = [
+        *((n, ctypes.c_double) for n in ("dmod", "hmd", "tau_mod", "z_thr", "t_coa", "nmac_horizontal")),
+        *((n, ctypes.c_double) for n in ("nmac_vertical", "look_ahead", "vs_step", "gs_step", "piece_dt")),
+        ("n_tracks", ctypes.c_int),
+        *((n, ctypes.c_double) for n in ("bank", "climb_rate_max", "descent_rate_max", "vertical_accel")),
+        *((n, ctypes.c_double) for n in ("speed_min", "speed_max", "accel", "latency", "altitude_min")),
+        *((n, ctypes.c_double) for n in ("altitude_max", "g", "head_on_band", "overtaking_sector")),
+        ("priority", ctypes.c_int * 3),
+        ("n_priority", ctypes.c_int),
+        *((n, ctypes.c_double) for n in ("max_track_change", "stand_on_time", "clear_hold")),
+        ("edge_margin", ctypes.c_int),
+        *((n, ctypes.c_double) for n in ("crossing_rate", "recovery_hysteresis", "clear_miss_factor")),
+    ]
+
+
+class DaaCommands(ctypes.Structure):
+    """daa.h DaaCommands."""
+
+    _fields_ = [
+        ("psi_cmd", ctypes.c_double),
+        ("z_target", ctypes.c_double),
+        ("has_speed", ctypes.c_int),
+        ("speed", ctypes.c_double),
+        ("straight", ctypes.c_int),
+        ("conflict", ctypes.c_int),
+        ("time_to_lowc", ctypes.c_double),
+        *((n, ctypes.c_int) for n in ("kind", "encounter_class", "ownship_role", "has_message")),
+        ("message", ctypes.c_char * 1024),
+    ]
+
+
 def _ptr(a: np.ndarray):
     return a.ctypes.data_as(DP)
 
@@ -159,7 +196,7 @@ def lib(tmp_path_factory):
         "guidance_update": (None, [c_void_p, DP, DP]),
         "guidance_commands": (None, [c_void_p, DP, DP, c_double, DP, DP, DP]),
         "guidance_path_ahead": (c_int, [c_void_p, DP, DP, DP, c_int, DP, DP, DP]),
-        "guidance_references": (None, [c_void_p, DP, c_double, c_double, DP, c_int, DP, DP, DP]),
+        "guidance_references": (None, [c_void_p, DP, c_double, c_double, DP, c_int, DP, DP, DP, DP]),
         "guidance_get_state": (None, [c_void_p, DP]),
         "guidance_set_state": (c_int, [c_void_p, DP, c_char_p, size_t]),
         "measurement_problem": (c_int, [DP, c_char_p, size_t]),
@@ -176,6 +213,15 @@ def lib(tmp_path_factory):
         "body_wind": (None, [DP, c_int, DP, DP]),
         "wind_problem": (c_int, [DP, c_int, c_char_p, size_t]),
         "stage_float_repr": (c_char_p, [c_double, c_char_p]),
+        "daa_init": (None, [c_void_p, ctypes.POINTER(DaaConfig), c_int, c_int]),
+        "daa_reset": (None, [c_void_p]),
+        "daa_step": (
+            None,
+            [c_void_p, c_double, DP, c_double, c_double, c_double, c_double, c_int, DP, DP,
+             ctypes.POINTER(c_int), DP, ctypes.POINTER(DaaCommands)],
+        ),  # fmt: skip
+        "daa_get_state": (None, [c_void_p, DP]),
+        "daa_set_state": (c_int, [c_void_p, DP, c_char_p, size_t]),
     }
     for name, (res, args) in sig.items():
         f = getattr(L, name)
@@ -258,7 +304,7 @@ class CGuidance:
         )
         return hc, tr, fast
 
-    def references(self, x0, psi_cmd, z_t, tau, ahead=None) -> np.ndarray:
+    def references(self, x0, psi_cmd, z_t, tau, ahead=None, speed=None) -> np.ndarray:
         tau = _arr(tau)
         ref = np.empty((len(tau), N_X))
         hc = tr = None
@@ -273,6 +319,7 @@ class CGuidance:
             len(tau),
             None if hc is None else _ptr(hc),
             None if tr is None else _ptr(tr),
+            None if speed is None else ctypes.byref(ctypes.c_double(float(speed))),
             _ptr(ref),
         )
         return ref
@@ -968,3 +1015,330 @@ def test_protection_in_a_closed_loop_at_a_tight_envelope(lib, monkeypatch) -> No
         active |= set(got_a)
     assert len(calls) == 300 and {"airspeed", "bank", "pitch"} <= active, active
     assert {0, 3} <= statuses  # solved samples and the recovery law, both protected
+
+
+# --- remain well clear (daa.py over resolution.py, bands.py, encounter.py) -----------------------------
+
+#: The DAA stage's references and times agree within this (s, rad, m, m/s); see test_daa_stage_on_random_encounters.
+DAA_TOLERANCE = 1e-9
+
+
+def c_daa_config(stage: daa_mod.DaaStage) -> DaaConfig:
+    """The C configuration of the Python stage's layer (its performance and settings, field by field)."""
+    perf, st = stage.layer.perf, stage.layer.settings
+    b, vol, rules = st.bands, st.bands.volume, st.rules
+    cfg = DaaConfig(
+        *(getattr(vol, n) for n in ("dmod", "hmd", "tau_mod", "z_thr", "t_coa")),
+        b.nmac.horizontal,
+        b.nmac.vertical,
+        *(getattr(b, n) for n in ("look_ahead", "vs_step", "gs_step", "piece_dt", "n_tracks")),
+        *(getattr(perf, f[0]) for f in DaaConfig._fields_[12:23]),
+        rules.head_on_band,
+        rules.overtaking_sector,
+    )
+    kinds = [int(k) for k in st.priority]
+    cfg.priority[:] = kinds + [0] * (3 - len(kinds))
+    cfg.n_priority = len(kinds)
+    for name in ("max_track_change", "stand_on_time", "clear_hold", "edge_margin", "crossing_rate"):
+        setattr(cfg, name, getattr(st, name))
+    cfg.recovery_hysteresis, cfg.clear_miss_factor = st.recovery_hysteresis, st.clear_miss_factor
+    return cfg
+
+
+def daa_state_array(s: dict) -> np.ndarray:
+    """The Python stage's get_state() in the C layout (daa.h DAA_S_*)."""
+    held = s["held"]
+    return np.array([*s["layer"], *([0.0, 0.0, 0.0] if held is None else [1.0, *held])], float)
+
+
+class CDaa:
+    """A DaaStage in C, driven like the Python one."""
+
+    def __init__(self, lib, stage: daa_mod.DaaStage) -> None:
+        self.lib = lib
+        self.buf = (ctypes.c_double * (OPAQUE // 8))()
+        lib.daa_init(self.buf, c_daa_config(stage), int(stage.enabled), int(stage.speed_air))
+
+    def step(self, t, v_n, psi, psi_cmd, z_target, p_n_z, obs: Obstacles, wind) -> DaaCommands:
+        out = DaaCommands()
+        n = obs.count
+        p, v = _arr(obs.p if n else np.zeros(3)), _arr(obs.v if n else np.zeros(3))
+        cyl = (ctypes.c_int * max(n, 1))(*[int(bool(c)) for c in obs.cylinder])
+        w = None if wind is None else _ptr(_arr(wind, 3))
+        args = (float(t), _ptr(_arr(v_n, 3)), float(psi), float(psi_cmd), float(z_target), float(p_n_z))
+        self.lib.daa_step(self.buf, *args, n, _ptr(p), _ptr(v), cyl, w, ctypes.byref(out))
+        return out
+
+    def state(self) -> np.ndarray:
+        s = np.empty(9)
+        self.lib.daa_get_state(self.buf, _ptr(s))
+        return s
+
+    def set_state(self, s) -> tuple[int, str]:
+        msg = ctypes.create_string_buffer(MSG)
+        rc = self.lib.daa_set_state(self.buf, _ptr(_arr(s, 9)), msg, MSG)
+        return rc, msg.value.decode()
+
+
+def _daa_stage(speed_air: bool = True, **daa) -> daa_mod.DaaStage:
+    c = controller_config({})
+    settings = dataclasses.replace(c.daa, **daa)
+    return daa_mod.DaaStage(settings, c.limits, c.mission.speed_cmd, speed_air, c.airframe.g)
+
+
+def _compare_daa(got: DaaCommands, py: daa_mod.DaaCommands, where) -> tuple[int, int]:
+    """Discrete outputs and messages equal, the references within DAA_TOLERANCE; (bit-identical, compared) floats."""
+    assert (got.conflict, got.kind, got.encounter_class, got.ownship_role, got.straight) == (
+        int(py.conflict),
+        py.kind,
+        py.encounter_class,
+        py.ownship_role,
+        int(py.straight),
+    ), where
+    assert bool(got.has_speed) == (py.speed is not None), where
+    pairs = [(got.psi_cmd, py.psi_cmd), (got.z_target, py.z_target), (got.time_to_lowc, py.time_to_lowc)]
+    if py.speed is not None:
+        pairs.append((got.speed, py.speed))
+    for a, b in pairs:
+        assert abs(a - b) <= DAA_TOLERANCE * max(1.0, abs(b)), (where, pairs)
+    messages = [got.message.decode()] if got.has_message else []
+    assert messages == py.messages, where
+    return sum(a == b for a, b in pairs), len(pairs)
+
+
+def _obstacles(p, v, cylinder=None) -> Obstacles:
+    p, v = np.asarray(p, float).reshape(-1, 3), np.asarray(v, float).reshape(-1, 3)
+    n = len(p)
+    cyl = np.zeros(n, bool) if cylinder is None else np.asarray(cylinder, bool)
+    return Obstacles(np.arange(n), cyl, p, v, np.full(n, 50.0))
+
+
+#: Track of an intruder relative to ours (rad) and its speed (m/s), per geometry.
+def _intruder_velocity(rng, kind: str, chi_o: float) -> np.ndarray:
+    deg = math.radians
+    d, speed, vz = 0.0, 75.0, 0.0
+    if kind == "head_on":
+        d = math.pi + rng.uniform(-deg(12), deg(12))
+    elif kind == "from_right":
+        d = -rng.uniform(deg(30), deg(150))
+    elif kind == "from_left":
+        d = rng.uniform(deg(30), deg(150))
+    elif kind == "overtaking":
+        d, speed = rng.uniform(-deg(10), deg(10)), rng.uniform(35.0, 55.0)
+    elif kind == "overtaken":
+        d, speed = rng.uniform(-deg(10), deg(10)), rng.uniform(95.0, 115.0)
+    elif kind == "vertical":
+        d, vz = rng.uniform(-math.pi, math.pi), rng.choice([-1.0, 1.0]) * rng.uniform(4.0, 10.0)
+    else:  # "diverging" and the rest
+        d = rng.uniform(-math.pi, math.pi)
+    chi = chi_o + d
+    return np.array([speed * math.cos(chi), speed * math.sin(chi), vz])
+
+
+def _random_encounter(rng, kinds: list[str], wind: np.ndarray | None):
+    """Own state and the obstacles of one sample: intruders of ``kinds`` meeting us at a projected CPA."""
+    psi = rng.uniform(-math.pi, math.pi)
+    v_air = 75.0 * np.array([math.cos(psi), math.sin(psi), 0.0])
+    v_air[2] = rng.choice([0.0, rng.uniform(-3.0, 3.0)])
+    v_n = v_air + (0.0 if wind is None else wind)
+    chi_o = math.atan2(v_n[1], v_n[0])
+    p, v = [], []
+    for kind in kinds:
+        vi = _intruder_velocity(rng, kind, chi_o)
+        T = rng.uniform(20.0, 130.0)
+        miss = np.array([*(rng.uniform(0.0, 900.0) * np.array([1, 0]) @ np.eye(2)), rng.uniform(-120.0, 120.0)])
+        ang = rng.uniform(-math.pi, math.pi)
+        miss[:2] = miss[0] * np.array([math.cos(ang), math.sin(ang)])
+        sign = -1.0 if kind == "diverging" else 1.0
+        p.append(v_n * T + miss - vi * T * sign)
+        v.append(vi)
+    # now and then a static obstacle and a slow balloon: obstacles, not traffic
+    extra = rng.integers(0, 3)
+    for k in range(int(extra)):
+        p.append(rng.uniform(-3000, 3000, 3) * [1, 1, 0.05])
+        v.append([0.0, 0.0, 0.0] if k == 0 else [0.5, 0.3, 0.0])
+    cyl = [False] * len(kinds) + [bool(rng.integers(0, 2)) for _ in range(int(extra))]
+    psi_cmd = psi + rng.uniform(-0.3, 0.3)
+    p_n_z = -1000.0 + rng.uniform(-200.0, 200.0)
+    z_target = p_n_z + rng.choice([0.0, rng.uniform(-60.0, 60.0)])
+    return v_n, psi, psi_cmd, z_target, p_n_z, _obstacles(p, v, cyl)
+
+
+GEOMETRIES = ["head_on", "from_right", "from_left", "overtaking", "overtaken", "vertical", "diverging"]
+
+
+def test_daa_constants_are_the_pythons(lib) -> None:
+    """daa.h's constants and codes, and the controller's generated DAA settings, equal the Python's."""
+    from fmu_src.export.native_build import _daa_constants
+    from fmu_src.mpc import bands as bands_mod
+    from fmu_src.mpc.encounter import EncounterClass, OwnshipRole
+    from fmu_src.mpc.resolution import ResolutionKind
+    from fmu_src.mpc.slots import MAX_OBSTACLES
+
+    d = _defines()
+    assert float(d["DAA_TRAFFIC_SPEED_MIN"]) == daa_mod.TRAFFIC_SPEED_MIN
+    assert float(d["DAA_A_MIN"]) == bands_mod._A_MIN and float(d["DAA_VZ_MIN"]) == bands_mod._VZ_MIN
+    assert int(d["DAA_MAX_INTRUDERS"]) == MAX_OBSTACLES
+    text = (NATIVE / "daa.h").read_text()
+    for enum, prefix in ((ResolutionKind, "KIND"), (EncounterClass, "CLASS"), (OwnshipRole, "ROLE")):
+        for k in enum:
+            assert re.search(rf"DAA_{prefix}_{k.name} = {int(k)}\b", text), (prefix, k)
+    # the controller's configuration (ctrl_init, from the generated defines) is the stage's own, field by field
+    stage = _daa_stage()
+    cfg, lines = c_daa_config(stage), dict(line.split()[1:3] for line in _daa_constants())
+    for name in ("T_COA", "NMAC_HORIZONTAL", "NMAC_VERTICAL", "VS_STEP", "GS_STEP", "PIECE_DT", "HEAD_ON_BAND"):
+        assert float(lines[f"DAA_{name}"]) == getattr(cfg, name.lower()), name
+    assert int(lines["DAA_N_TRACKS"]) == cfg.n_tracks and int(lines["DAA_EDGE_MARGIN"]) == cfg.edge_margin
+    assert float(lines["DAA_BANK_FRACTION"]) * controller_config({}).limits.bank_max == cfg.bank
+
+
+def test_daa_stage_on_random_encounters(lib, monkeypatch) -> None:
+    """The C stage against DaaStage.step on 600 seeded one-sample encounters: head-on, converging from either
+    side, overtaking, overtaken, vertical, diverging, one to four intruders among static obstacles, calm air and
+    wind, airspeed and ground-speed mode. Kind, class, role, conflict and straight are equal, and the heading,
+    altitude and speed references and the time to loss of well clear agree within 1e-9 (measured:
+    bit-identical; the C does the Python's operations in its order). About a quarter of the samples have no
+    free candidate and take the recovery (the soonest regain of well clear without an NMAC)."""
+    from fmu_src.mpc import resolution as res_mod
+
+    recoveries = []
+    choice = res_mod._recovery_choice
+    monkeypatch.setattr(res_mod, "_recovery_choice", lambda *a: recoveries.append(1) or choice(*a))
+    rng = np.random.default_rng(2026)
+    seen_kinds, seen_classes, exact, total = set(), set(), 0, 0
+    stages = {air: _daa_stage(air) for air in (True, False)}
+    for k in range(600):
+        n = int(rng.choice([1, 1, 1, 2, 3, 4]))
+        kinds = [GEOMETRIES[int(i)] for i in rng.integers(0, len(GEOMETRIES), n)]
+        wind = None if k % 3 == 0 else rng.uniform(-20.0, 20.0, 3) * [1, 1, 0.1]
+        v_n, psi, psi_cmd, z_target, p_n_z, obs = _random_encounter(rng, kinds, wind)
+        py = stages[bool(k % 2)]
+        py.reset()
+        c = CDaa(lib, py)
+        t = float(k)
+        want = py.step(t, v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+        got = c.step(t, v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+        e, m = _compare_daa(got, want, (k, kinds))
+        assert same_bits(c.state(), daa_state_array(py.get_state())), k
+        exact, total = exact + e, total + m
+        seen_kinds.add(want.kind)
+        seen_classes.add(want.encounter_class)
+    print(f"DAA stage, 600 samples: {exact} of {total} references bit-identical")
+    assert seen_kinds == {0, 1, 2, 3} and seen_classes == set(range(6)), (seen_kinds, seen_classes)
+    assert len(recoveries) >= 100
+    assert exact == total
+
+
+def _fly_encounter(lib, intruders, wind, steps: int, speed_air: bool = True, restore_at: int | None = None):
+    """A kinematic ownship flies the Python stage's commands (turn at 3 deg/s, climb at 5 m/s, 1 m/s^2) for
+    ``steps`` samples of 1 s among straight intruders ``[(p_rel, v)]``; the C stage gets the same inputs.
+    Every sample's outputs and hidden state are compared; at ``restore_at`` the C stage is rebuilt from a
+    copy of its state. Returns the kinds and whether a conflict was seen and ended."""
+    py = _daa_stage(speed_air)
+    c = CDaa(lib, py)
+    psi, V, z = 0.0, 75.0, -1000.0
+    z_cmd = z
+    p_own = np.array([0.0, 0.0, z])
+    p_i = [np.asarray(p, float) + p_own for p, _ in intruders]
+    v_i = [np.asarray(v, float) for _, v in intruders]
+    kinds, conflicts = [], []
+    w = np.zeros(3) if wind is None else np.asarray(wind, float)
+    crab = 0.0 if wind is None else -math.asin((w[1] * 1.0 - w[0] * 0.0) / 75.0)  # the mission's leg is north
+    for k in range(steps):
+        if restore_at is not None and k == restore_at:
+            s = c.state()
+            c = CDaa(lib, py)
+            assert c.set_state(s) == (0, "")
+        v_n = np.array([V * math.cos(psi), V * math.sin(psi), 0.0]) + w
+        v_n[2] = float(np.clip(z_cmd - p_own[2], -5.0, 5.0))
+        obs = _obstacles([p - p_own for p in p_i], v_i)
+        args = (float(k), v_n, psi, crab, -1000.0, float(p_own[2]), obs, wind)
+        want = py.step(*args)
+        got = c.step(*args)
+        _compare_daa(got, want, k)
+        assert same_bits(c.state(), daa_state_array(py.get_state())), k
+        kinds.append(want.kind)
+        conflicts.append(want.conflict)
+        # fly the commands
+        psi += float(np.clip(guid_mod.wrap_angle(want.psi_cmd - psi), -math.radians(3), math.radians(3)))
+        z_cmd = want.z_target
+        V += float(np.clip((want.speed if want.speed is not None else 75.0) - V, -1.0, 1.0))
+        p_own = p_own + v_n
+        p_i = [p + v for p, v in zip(p_i, v_i)]
+    return kinds, conflicts
+
+
+@pytest.mark.parametrize(
+    "name, intruders, wind",
+    [
+        ("head_on", [([9000.0, 150.0, 0.0], [-75.0, 0.0, 0.0])], None),
+        ("from_right", [([4500.0, 4500.0, 0.0], [0.0, -75.0, 0.0])], None),
+        ("from_left", [([4500.0, -4500.0, 0.0], [0.0, 75.0, 0.0])], [0.0, 12.0, 0.0]),
+        ("overtaken", [([-2500.0, 50.0, 0.0], [105.0, 0.0, 0.0])], None),
+        ("climbing", [([6000.0, 0.0, 400.0], [-60.0, 0.0, -6.0])], None),
+        ("three", [([9000.0, 150.0, 0.0], [-75.0, 0.0, 0.0]), ([4500.0, 4500.0, 30.0], [0.0, -75.0, 0.0]),
+                   ([-2500.0, 50.0, 0.0], [105.0, 0.0, 0.0])], [8.0, -15.0, 0.0]),
+    ],
+)  # fmt: skip
+def test_daa_stage_sequences_hold_the_hysteresis_as_python(lib, name, intruders, wind) -> None:
+    """Closed kinematic encounters of 200 samples: the resolution is taken, held (hysteresis on kind, side and
+    reference), the class and role held, clear of conflict declared after the clear hold; C equal to Python at
+    every sample, also after a mid-resolution restore of the C stage's state."""
+    kinds, conflicts = _fly_encounter(lib, intruders, wind, 200, speed_air=name != "three", restore_at=70)
+    assert any(conflicts), name
+    if name not in ("from_left", "overtaken"):  # (with the right of way the stage may stand on throughout)
+        assert any(kinds), name
+    assert not conflicts[-1], name  # resolved inside the 200 s
+
+
+def test_daa_stage_skips_non_finite_inputs_with_the_python_message(lib) -> None:
+    """A non-finite own velocity or altitude, intruder position or velocity, or wind: the mission's commands,
+    and the Python's message; the state is untouched."""
+    rng = np.random.default_rng(5)
+    cases = 0
+    for k in range(40):
+        wind = rng.uniform(-10, 10, 3)
+        v_n, psi, psi_cmd, z_target, p_n_z, obs = _random_encounter(rng, ["head_on", "from_right"], wind)
+        bad = [math.nan, math.inf, -math.inf][k % 3]
+        which = k % 5
+        if which == 0:
+            v_n = v_n.copy()
+            v_n[k % 3] = bad
+        elif which == 1:
+            p_n_z = bad
+        elif which == 2:
+            obs.p[k % 2, k % 3] = bad
+        elif which == 3:
+            obs.v[k % 2, k % 3] = math.inf  # (a NaN speed is no traffic)
+        else:
+            wind = wind.copy()
+            wind[k % 3] = bad
+        py = _daa_stage()
+        c = CDaa(lib, py)
+        want = py.step(1.5, v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+        got = c.step(1.5, v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+        _compare_daa(got, want, k)
+        assert got.has_message and "detect and avoid skipped this sample" in got.message.decode(), k
+        assert same_bits(c.state(), np.zeros(9))
+        cases += 1
+    assert cases == 40
+
+
+def test_daa_state_round_trip_and_refusals(lib) -> None:
+    """get_state / set_state round trip, and a bad state refused with the field, the value and what is allowed."""
+    c = CDaa(lib, _daa_stage())
+    good = np.array([1.0, 1.0, -1.0, 0.7, 1.0, 12.5, 1.0, 2.0, 2.0])
+    assert c.set_state(good) == (0, "") and same_bits(c.state(), good)
+    for i, value, text in [
+        (0, 0.5, "detect and avoid active = 0.5: allowed the integers 0 .. 1"),
+        (1, 4.0, "detect and avoid kind = 4.0: allowed the integers 0 .. 3"),
+        (2, 2.0, "detect and avoid sense = 2.0: allowed the integers -1 .. 1"),
+        (3, math.nan, "detect and avoid value = nan: must be finite"),
+        (7, 6.0, "detect and avoid held class = 6.0: allowed the integers 0 .. 5"),
+        (8, -1.0, "detect and avoid held role = -1.0: allowed the integers 0 .. 3"),
+    ]:
+        bad = good.copy()
+        bad[i] = value
+        rc, msg = c.set_state(bad)
+        assert rc == -1 and msg == f"controller state: {text}", msg
+        assert same_bits(c.state(), good)  # unchanged

@@ -638,6 +638,7 @@ def controller_constants_header() -> str:
 
     gains = {f.name: f.default for f in dc_fields(guidance.GuidanceConfig) if f.name.endswith(("_gain", "_max"))}
     st = status.Status
+    daa_lines = _daa_constants()
     lines = [
         "/* Written by fmu_src/export/native_build.py from fmu_src/mpc (status, slots, settings, protection,",
         " * fallback, guidance, sdc). */",
@@ -660,6 +661,7 @@ def controller_constants_header() -> str:
         f"#define GUIDANCE_HEADING_GAIN {_c_double(gains['heading_gain'])}",
         f"#define GUIDANCE_ALTITUDE_GAIN {_c_double(gains['altitude_gain'])}",
         f"#define SDC_TAYLOR_BELOW {_c_double(sdc.TAYLOR_BELOW)}",
+        *daa_lines,
         *(f"#define STATUS_{s.name} ({int(s)})" for s in st),
         f"#define STATUS_MIN ({min(int(s) for s in st)})",
         f"#define STATUS_MAX ({max(int(s) for s in st)})",
@@ -671,6 +673,57 @@ def controller_constants_header() -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _daa_constants() -> list[str]:
+    """The remain-well-clear layer's settings that are no FMU parameters, as ``#define DAA_<NAME>`` lines.
+
+    The defaults :class:`fmu_src.mpc.daa.DaaStage` builds its layer with: those of
+    :class:`~fmu_src.mpc.bands.BandSettings` (but the look-ahead and the volume's four thresholds, which
+    are parameters), :class:`~fmu_src.mpc.well_clear.WellClearVolume` (``t_coa``),
+    :class:`~fmu_src.mpc.well_clear.NmacVolume`, :class:`~fmu_src.mpc.encounter.RulesOfTheAir`,
+    :class:`~fmu_src.mpc.resolution.ResolutionSettings` and the keyword defaults of
+    :func:`~fmu_src.mpc.resolution.performance_from_limits` (an infinite altitude limit is written as
+    ``INFINITY``).
+    """
+    import inspect
+
+    from fmu_src.mpc import bands, encounter, resolution, well_clear
+
+    def literal(x: float) -> str:
+        return f"({'-' if x < 0 else ''}INFINITY)" if math.isinf(x) else _c_double(float(x))
+
+    b, rules, res = bands.BandSettings(), encounter.RulesOfTheAir(), resolution.ResolutionSettings()
+    perf = {
+        k: p.default
+        for k, p in inspect.signature(resolution.performance_from_limits).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
+    reals = {
+        "T_COA": well_clear.WellClearVolume().t_coa,
+        "NMAC_HORIZONTAL": b.nmac.horizontal,
+        "NMAC_VERTICAL": b.nmac.vertical,
+        "VS_STEP": b.vs_step,
+        "GS_STEP": b.gs_step,
+        "PIECE_DT": b.piece_dt,
+        "HEAD_ON_BAND": rules.head_on_band,
+        "OVERTAKING_SECTOR": rules.overtaking_sector,
+        "MAX_TRACK_CHANGE": res.max_track_change,
+        "STAND_ON_TIME": res.stand_on_time,
+        "CLEAR_HOLD": res.clear_hold,
+        "CROSSING_RATE": res.crossing_rate,
+        "RECOVERY_HYSTERESIS": res.recovery_hysteresis,
+        "CLEAR_MISS_FACTOR": res.clear_miss_factor,
+        **{k.upper(): v for k, v in perf.items()},
+    }
+    priority = [int(k) for k in res.priority]
+    return [
+        *(f"#define DAA_{name} {literal(value)}" for name, value in reals.items()),
+        f"#define DAA_N_TRACKS {b.n_tracks}",
+        f"#define DAA_EDGE_MARGIN {res.edge_margin}",
+        f"#define DAA_N_PRIORITY {len(priority)}",
+        "#define DAA_PRIORITY {" + ", ".join(map(str, priority + [0] * (3 - len(priority)))) + "}",
+    ]
 
 
 def nn_weights_header(nn: object) -> str:

@@ -120,6 +120,8 @@ SPECS: dict[str, FmuSpec] = {
             "wind.h",
             "rigid_body.c",
             "rigid_body.h",
+            "daa.c",
+            "daa.h",
         ),
     ),
     "plant": FmuSpec(

@@ -27,7 +27,7 @@ static void add_exact(double *sum, double *err, double x)
  * addend is smaller than the sum; the square root of the sum is then corrected once. With a
  * largest coordinate below 2^-1023 the scaling would overflow: a plain compensated sum of
  * (x / max)^2 is used there, as in CPython. */
-static double py_hypot(double x, double y)
+double py_hypot(double x, double y)
 {
     const double split = 134217729.0; /* 2^27 + 1 */
     double v[2] = {fabs(x), fabs(y)};
@@ -437,10 +437,10 @@ int guidance_path_ahead(const WaypointGuidance *g, const double p_n[3], const do
 
 void guidance_references(const WaypointGuidance *g, const double x0[12], double psi_cmd, double z_target,
                          const double *tau, int k, const double *heading_change, const double *turn_rate,
-                         double *ref)
+                         const double *speed, double *ref)
 {
     const GuidanceConfig *c = &g->cfg;
-    double V = c->speed_cmd;
+    double V = speed == NULL ? c->speed_cmd : *speed;
     double d_psi_cmd = wrap_angle(psi_cmd - x0[8]);
     double d_z = z_target - x0[2];
     double rate_max = g->rate_max;

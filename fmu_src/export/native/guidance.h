@@ -99,6 +99,9 @@ typedef struct {
     double wind_speed;     /* m/s */
 } WaypointGuidance;
 
+/* Python's math.hypot(x, y) (CPython 3.11's correctly rounded vector_norm of two coordinates). */
+double py_hypot(double x, double y);
+
 /* Wrap an angle to (-pi, pi], rad (Python's float modulo, as guidance.wrap_angle on a scalar). */
 double wrap_angle(double a);
 
@@ -150,10 +153,11 @@ int guidance_path_ahead(const WaypointGuidance *g, const double p_n[3], const do
 /* WaypointGuidance.references: the state references at the k nodes tau (s) into ref (k x 12,
  * row-major, the layout of plant/state.py), from x0 (12; x0[psi] the heading they start from),
  * psi_cmd (rad), z_target (m, in the frame of x0). heading_change and turn_rate (k each) are the
- * path ahead (guidance_path_ahead); both NULL: None (a straight path). */
+ * path ahead (guidance_path_ahead); both NULL: None (a straight path). speed (m/s; NULL: None, the
+ * command speed_cmd) is the body-x speed reference. */
 void guidance_references(const WaypointGuidance *g, const double x0[12], double psi_cmd, double z_target,
                          const double *tau, int k, const double *heading_change, const double *turn_rate,
-                         double *ref);
+                         const double *speed, double *ref);
 
 /* The state (WaypointGuidance.get_state) as GUID_STATE_LEN doubles, in the GUID_S_* layout
  * (arc fields 0.0 when there is no arc). */

@@ -135,6 +135,7 @@ void ctrl_reset_state(MpcController *c)
     gate_reset(&c->gate);
     c->has_guidance = 0;
     memset(&c->guidance, 0, sizeof c->guidance);
+    daa_reset(&c->daa);
     mpc_qp_reset_warm_start(&c->qp);
 }
 
@@ -197,6 +198,23 @@ int ctrl_init(MpcController *c, const CtrlConfig *cfg, const NnModel *nn, char *
     c->guid_cfg.heading_gain = GUIDANCE_HEADING_GAIN;
     c->guid_cfg.altitude_gain = GUIDANCE_ALTITUDE_GAIN;
     c->guid_cfg.bank_ref_max = cfg->limits.bank_max;
+    /* DaaStage(settings.daa, limits, speed_cmd, speed_mode == SPEED_AIR, g): the layer's defaults and
+     * performance_from_limits (controller_constants.h, from the Python) */
+    DaaConfig dc = {
+        .dmod = cfg->daa_dmod, .hmd = cfg->daa_hmd, .tau_mod = cfg->daa_tau_mod, .z_thr = cfg->daa_z_thr,
+        .t_coa = DAA_T_COA, .nmac_horizontal = DAA_NMAC_HORIZONTAL, .nmac_vertical = DAA_NMAC_VERTICAL,
+        .look_ahead = cfg->daa_look_ahead, .vs_step = DAA_VS_STEP, .gs_step = DAA_GS_STEP, .piece_dt = DAA_PIECE_DT,
+        .n_tracks = DAA_N_TRACKS, .bank = DAA_BANK_FRACTION * cfg->limits.bank_max,
+        .climb_rate_max = cfg->speed_cmd * sin(cfg->limits.climb_angle_max),
+        .descent_rate_max = cfg->speed_cmd * sin(cfg->limits.climb_angle_max), .vertical_accel = DAA_VERTICAL_ACCEL,
+        .speed_min = cfg->limits.speed_min, .speed_max = cfg->limits.speed_max, .accel = DAA_ACCEL,
+        .latency = DAA_LATENCY, .altitude_min = DAA_ALTITUDE_MIN, .altitude_max = DAA_ALTITUDE_MAX, .g = p->g,
+        .head_on_band = DAA_HEAD_ON_BAND, .overtaking_sector = DAA_OVERTAKING_SECTOR, .priority = DAA_PRIORITY,
+        .n_priority = DAA_N_PRIORITY, .max_track_change = DAA_MAX_TRACK_CHANGE, .stand_on_time = DAA_STAND_ON_TIME,
+        .clear_hold = DAA_CLEAR_HOLD, .edge_margin = DAA_EDGE_MARGIN, .crossing_rate = DAA_CROSSING_RATE,
+        .recovery_hysteresis = DAA_RECOVERY_HYSTERESIS, .clear_miss_factor = DAA_CLEAR_MISS_FACTOR,
+    };
+    daa_init(&c->daa, &dc, cfg->daa_enabled, cfg->speed_mode == WIND_SPEED_AIR);
     /* plan points: np.round(np.linspace(0, N, PLAN_POINTS)) */
     for (int k = 0; k < PLAN_POINTS; ++k) {
         double step = (double)N / (PLAN_POINTS - 1);
@@ -671,15 +689,26 @@ void ctrl_step(MpcController *c, double t, const double x[12], const double *obs
     matvec3_numpy(R, x + 3, v_n);
     double psi_cmd, z_target, xtrack;
     guidance_commands(g, x, v_n, x[8], &psi_cmd, &z_target, &xtrack);
+    /* 4. obstacles, and the remain-well-clear stage on their moving traffic */
+    Encounter enc;
+    observe(c, obstacles, x, &enc, out);
+    if (wind_msg[0]) add_message(out, wind_msg);
+    DaaCommands daa;
+    daa_step(&c->daa, t, v_n, x[8], psi_cmd, z_target, x[2], enc.count, &enc.p[0][0], &enc.v[0][0], enc.cylinder, wind,
+             &daa);
+    if (daa.has_message) add_message(out, daa.message);
+    /* the path ahead; a heading resolution flies straight */
     double heading_change[N], turn_rate[N];
-    guidance_path_ahead(g, x, v_n, c->tau, N, c->cfg.speed_mode == WIND_SPEED_AIR ? wind : NULL, heading_change,
-                        turn_rate);
+    if (!daa.straight)
+        guidance_path_ahead(g, x, v_n, c->tau, N, c->cfg.speed_mode == WIND_SPEED_AIR ? wind : NULL, heading_change,
+                            turn_rate);
     double x0[12];
     memcpy(x0, x, sizeof x0);
     x0[0] = x0[1] = x0[2] = 0.0;
     /* _references */
     double ref[N][12], u_ref[N][6];
-    guidance_references(g, x0, psi_cmd, z_target - x[2], c->tau, N, heading_change, turn_rate, &ref[0][0]);
+    guidance_references(g, x0, daa.psi_cmd, daa.z_target - x[2], c->tau, N, daa.straight ? NULL : heading_change,
+                        daa.straight ? NULL : turn_rate, daa.has_speed ? &daa.speed : NULL, &ref[0][0]);
     double ref_eul[N][3], wind_b_ref[N][3];
     for (int j = 0; j < N; ++j) ref_eul[j][0] = ref[j][6], ref_eul[j][1] = ref[j][7], ref_eul[j][2] = ref[j][8];
     if (wind != NULL) body_wind(&ref_eul[0][0], N, wind, &wind_b_ref[0][0]);
@@ -694,10 +723,6 @@ void ctrl_step(MpcController *c, double t, const double x[12], const double *obs
         for (int k = 0; k < 6; ++k) u_ref[j][k] = (c->u_trim[k] - c->u0[k] - c->d_hat[k]) / c->u_scale[k];
         u_ref[j][2] = (-p->mass * p->g * cos(ref[j][7]) / cos(ref[j][6]) - c->u0[2] - c->d_hat[2]) / c->u_scale[2];
     }
-    /* 4. obstacles */
-    Encounter enc;
-    observe(c, obstacles, x, &enc, out);
-    if (wind_msg[0]) add_message(out, wind_msg);
     /* 5.-7. _solve */
     double warm_X[N + 1][12], warm_U[N][6];
     int has_warm = plan_shifted(c, x0, warm_X, warm_U);
@@ -770,8 +795,13 @@ void ctrl_step(MpcController *c, double t, const double x[12], const double *obs
     out->wp_index = g->index;
     out->mission_complete = g->complete;
     out->cross_track_error = xtrack;
-    out->heading_ref = wrap_angle(psi_cmd);
-    out->altitude_ref = -z_target;
+    out->heading_ref = wrap_angle(daa.psi_cmd);
+    out->altitude_ref = -daa.z_target;
+    out->daa_conflict = daa.conflict;
+    out->daa_time_to_lowc = daa.time_to_lowc;
+    out->daa_kind = daa.kind;
+    out->encounter_class = daa.encounter_class;
+    out->ownship_role = daa.ownship_role;
     /* 8. plan check */
     char bad_plan[CTRL_PART] = "";
     if (res.ok && gate_plan_violation(&c->gate, &c->Ad[0][0][0], &c->Bd[0][0][0], &c->e[0][0], &res.X[0][0],
@@ -835,6 +865,7 @@ void ctrl_get_state(const MpcController *c, double *s)
     s[CS_QP_RHO] = c->qp.rho;
     s[CS_QP_RHO + 1] = c->qp.rho_good;
     s[CS_QP_RHO + 2] = mpc_qp_solver_rho(&c->qp);
+    daa_get_state(&c->daa, s + CS_DAA);
 }
 
 static int flag_problem(double v, const char *name, char *why, size_t size)
@@ -878,6 +909,8 @@ int ctrl_set_state(MpcController *c, const double *s, char *why, size_t why_size
     MeasurementGate gate = c->gate;
     if (gate_set_state(&gate, s + CS_GATE, why, why_size) != 0) return -1;
     WaypointGuidance guidance = c->guidance;
+    DaaStage daa = c->daa;
+    if (daa_set_state(&daa, s + CS_DAA, why, why_size) != 0) return -1;
     if (s[CS_GUIDANCE_HAS] == 1.0) {
         double p0[3] = {0.0, 0.0, 0.0};
         guidance_init(&guidance, (const double (*)[3])c->cfg.wp, c->cfg.n_wp, &c->guid_cfg, p0, 0.0, c->cfg.fly_over,
@@ -898,6 +931,7 @@ int ctrl_set_state(MpcController *c, const double *s, char *why, size_t why_size
     c->has_guidance = s[CS_GUIDANCE_HAS] == 1.0;
     if (c->has_guidance) c->guidance = guidance;
     else memset(&c->guidance, 0, sizeof c->guidance);
+    c->daa = daa;
     memcpy(c->qp.y, s + CS_QP_Y, sizeof c->qp.y);
     c->qp.rho = s[CS_QP_RHO];
     c->qp.rho_good = s[CS_QP_RHO + 1];

@@ -1,10 +1,10 @@
 /*
  * mpc_controller.h - fmu_src/mpc/controller.py MpcController in C: one controller sample as the
  * Python's sequence of stages (measurement gate, disturbance estimator, guidance, references,
- * obstacles, prediction model, keep-out rows, QP, plan check and fallback, protections), on the
+ * obstacles, remain well clear, prediction model, keep-out rows, QP, plan check and fallback, protections), on the
  * grid, the plan memory and the fallback policy of fmu_src/mpc (grid.py, plan.py, fallback.py,
  * estimator.py, prediction.py, avoidance.py), the QP of mpc_qp.c and the stages of guidance.c,
- * gate.c, protection.c and wind.c.
+ * gate.c, protection.c, wind.c and daa.c.
  *
  * Plain data (no pointers but into itself through the QP's solver, which mpc_qp_bind re-points):
  * an MpcController may be copied by value. Units SI, NED and FRD; states in the layout of
@@ -16,6 +16,7 @@
 #include <stddef.h>
 
 #include "controller_constants.h"
+#include "daa.h"
 #include "gate.h"
 #include "guidance.h"
 #include "mpc_nn.h"
@@ -23,7 +24,7 @@
 #include "protection.h"
 
 #define CTRL_N QP_N
-#define CTRL_MSG 600     /* bytes of one message */
+#define CTRL_MSG 1024    /* bytes of one message (a skipped detect-and-avoid sample names its intruders) */
 #define CTRL_PART 400    /* bytes of the part of a message a stage writes (the sample adds its time and status) */
 #define CTRL_MAX_MSGS 12 /* messages of one sample (slots, wind, fallback) */
 
@@ -46,6 +47,9 @@ typedef struct {
     double speed_cmd;
     int speed_mode;
     double acceptance_radius, los_distance;
+    /* remain well clear (settings.py DaaSettings) */
+    int daa_enabled;
+    double daa_dmod, daa_hmd, daa_tau_mod, daa_z_thr, daa_look_ahead;
 } CtrlConfig;
 
 /* What one sample produces (controller.py StepResult). */
@@ -58,6 +62,9 @@ typedef struct {
     double plan_points[PLAN_POINTS][3];
     double min_predicted_separation;
     int critical_slot, avoidance_active;
+    int daa_conflict;
+    double daa_time_to_lowc;
+    int daa_kind, encounter_class, ownship_role;
     int n_messages;
     char messages[CTRL_MAX_MSGS][CTRL_MSG];
 } CtrlResult;
@@ -78,7 +85,8 @@ enum {
     CS_GUIDANCE = CS_GUIDANCE_HAS + 1,                     /* GUID_STATE_LEN */
     CS_QP_Y = CS_GUIDANCE + GUID_STATE_LEN,                /* QP_NC */
     CS_QP_RHO = CS_QP_Y + QP_NC,                           /* rho, rho_good, the solver's rho */
-    CS_LEN = CS_QP_RHO + 3
+    CS_DAA = CS_QP_RHO + 3,                                /* DAA_STATE_LEN */
+    CS_LEN = CS_DAA + DAA_STATE_LEN
 };
 
 typedef struct {
@@ -108,6 +116,7 @@ typedef struct {
     double x1_pred[12];
     int has_guidance;
     WaypointGuidance guidance;
+    DaaStage daa; /* the remain-well-clear stage and its hysteresis (daa.h) */
     /* scratch of one sample */
     double Ad[CTRL_N][12][12], Bd[CTRL_N][12][6], e[CTRL_N][12], e_aff[CTRL_N][12];
     double A[CTRL_N][12][12], B7[CTRL_N][12][7], Ad7[CTRL_N][12][12], Bd7[CTRL_N][12][7];

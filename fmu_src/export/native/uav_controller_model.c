@@ -110,6 +110,9 @@ static int config_of(const ModelValues *v, double speed, CtrlConfig *c, char *wh
     c->band = r[R_right_of_way_band];
     c->speed_cmd = speed, c->speed_mode = iv[I_speed_mode];
     c->acceptance_radius = r[R_acceptance_radius], c->los_distance = r[R_los_distance];
+    c->daa_enabled = iv[I_daa_enabled] != 0;
+    c->daa_dmod = r[R_daa_dmod], c->daa_hmd = r[R_daa_hmd], c->daa_tau_mod = r[R_daa_tau_mod];
+    c->daa_z_thr = r[R_daa_z_thr], c->daa_look_ahead = r[R_daa_look_ahead];
     return 0;
 }
 
@@ -141,6 +144,11 @@ static void publish(const CtrlResult *res, ModelValues *v)
     v->r[R_min_predicted_separation] = res->min_predicted_separation;
     v->i[I_critical_slot] = res->critical_slot;
     v->b[B_avoidance_active] = res->avoidance_active != 0;
+    v->b[B_daa_conflict] = res->daa_conflict != 0;
+    v->r[R_daa_time_to_lowc] = res->daa_time_to_lowc;
+    v->i[I_daa_kind] = res->daa_kind;
+    v->i[I_encounter_class] = res->encounter_class;
+    v->i[I_ownship_role] = res->ownship_role;
     for (int j = 0; j < PLAN_POINTS; ++j)
         for (int k = 0; k < 3; ++k) v->r[io_plan_r[3 * j + k]] = res->plan_points[j][k];
 }
