@@ -223,8 +223,9 @@ def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict
     print(f"{name}: {len(rec['steps'])} samples, largest relative command difference {worst:.3g}, statuses {statuses}")
     assert worst <= COMMAND_TOLERANCE
     assert len(rec["steps"]) >= 0.99 * REPLAYS.get(name, DEFAULT_STOP) / 0.1
-    if name in REPLAYS:  # an encounter was flown: the keep-out rows shaped the plans
-        assert any(py_out[OUTPUTS.index("avoidance_active")] for *_, py_out in rec["steps"])
+    if name in REPLAYS:  # an encounter was flown: a well-clear resolution, or the keep-out rows shaped the plans
+        kind, keepout = OUTPUTS.index("daa_kind"), OUTPUTS.index("avoidance_active")
+        assert any(py_out[kind] or py_out[keepout] for *_, py_out in rec["steps"])
 
 
 def _positions(result) -> list[np.ndarray]:  # noqa: ANN001 - orchestrator.master.RunResult
@@ -312,7 +313,8 @@ def test_fmu_state_round_trip_is_bit_identical_and_instances_are_independent(
     keep = [i for i in range(len(OUTPUTS)) if i not in timing]
     for x, y in zip(first, again):
         assert np.array_equal(x[keep], y[keep])
-    assert any(o[OUTPUTS.index("avoidance_active")] for o in first)  # the keep-out rows are in the replay
+    # the state was taken mid-resolution: the resolution's hysteresis and held class are in the replay
+    assert first[0][OUTPUTS.index("daa_kind")] != 0 and first[0][OUTPUTS.index("encounter_class")] != 0
     t, h, inputs, _ = steps[0]
     fresh = Native(native["controller"], rec["params"], "fresh", start=t)  # without the state the replay differs
     assert not np.array_equal(fresh.step(t, h, inputs)[keep], first[0][keep])
@@ -355,7 +357,7 @@ def test_prediction_model_2_network_commands_agree(native: dict[str, Path]) -> N
     from fmu_src.mpc.slots import MAX_OBSTACLES, slot_input_names
     from plant.integrators import plant_from_parameters
 
-    params = {"prediction_model": 2}
+    params = {"prediction_model": 2, "daa_enabled": 0}  # the keep-out alone: its rows along the network's plan
     ctrl = build_controller(params, load_default())  # the weights the pythonfmu FMU loads without --nn
     c = Native(native["controller"], params)
     plant = plant_from_parameters({"v_b_x_0": 75.0, "p_n_z_0": -1000.0})
@@ -574,3 +576,48 @@ def test_native_and_pythonfmu_controller_model_descriptions_agree(
             n.removeprefix("sources/") for n in z.namelist() if n.startswith("sources/") and n.endswith(".c")
         )
     assert [f.get("name") for f in nc.find("SourceFiles")] == c_files and "osqp_instance.c" in c_files
+
+
+#: The suite's encounters flown closed loop with the well-clear layer (the default), and how long, s: each
+#: resolution is over (clear of conflict, the mission's references again) 6 to 8 s before the stop.
+DAA_REPLAYS = {
+    "head_on": (70.0, 1),  # (stop, the encounter class of the conflict)
+    "crossing_right": (60.0, 2),
+    "crossing_left": (87.0, 3),
+    "being_overtaken": (112.0, 5),
+    "climbing_intruder": (60.0, 2),
+}
+DAA_SERIES = ("daa_kind", "encounter_class", "ownship_role", "daa_conflict", "status")
+
+
+@pytest.mark.parametrize("name", DAA_REPLAYS)
+def test_well_clear_encounters_fly_as_the_python_controller(
+    fmus: dict[str, Path], native: dict[str, Path], name: str
+) -> None:
+    """The native controller against the pythonfmu one, each flying the native plant through the master: the
+    trajectories within 1e-8 m (measured: 2e-12 to 6e-11 m, the QP's sums in BLAS order; the DAA stage itself
+    is bit-identical, tests/test_native_stages.py), the same resolution kind, encounter
+    class, role, conflict and status at every sample; and the physical outcome: the rule's class, a resolution
+    flown (the right-of-way aircraft once the other has not given way), well clear regained, the keep-out held,
+    every sample solved."""
+    from orchestrator.metrics import run_metrics
+
+    stop, enc_class = DAA_REPLAYS[name]
+    sc = _shortened(name, stop)
+    py = run(sc, fmus["controller"], native["plant"], progress=False)
+    nat = run(sc, native["controller"], native["plant"], progress=False)
+    (p_py,), (p_nat,) = _positions(py), _positions(nat)
+    assert p_py.shape == p_nat.shape and p_py.shape[0] >= stop / 0.1
+    gap = float(np.max(np.linalg.norm(p_py - p_nat, axis=1)))
+    print(f"{name}, {stop:g} s: largest position difference {gap:.3g} m")
+    assert gap <= 1e-8
+    a_py, a_nat = py.aircraft[0], nat.aircraft[0]
+    for signal in DAA_SERIES:
+        assert np.array_equal(a_py.signal(signal), a_nat.signal(signal)), signal
+    kind, cls = a_nat.signal("daa_kind"), a_nat.signal("encounter_class")
+    assert set(np.unique(cls)) == {0.0, float(enc_class)}
+    assert np.any(kind == (2.0 if name == "climbing_intruder" else 1.0))  # vertical first against a climber
+    assert kind[-1] == 0.0 and not a_nat.signal("daa_conflict")[-60:].any()  # resolved, back on the mission
+    assert set(np.unique(a_nat.signal("status")[1:])) <= {0.0, 1.0}
+    pairs = [p for p in run_metrics(nat)["pairs"] if p["kind"] == "intruder"]
+    assert pairs and all(not p["loss_of_separation"] and p["min_keepout_excess"] >= 0.0 for p in pairs), pairs

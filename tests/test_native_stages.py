@@ -160,7 +160,13 @@ def lib(tmp_path_factory):
     cc = find_c_compiler()
     if cc is None:
         pytest.skip("no C compiler (the native stages need C99 and libm)")
-    out = tmp_path_factory.mktemp("native_stages") / "stages.so"
+    return compile_stages(cc, tmp_path_factory.mktemp("native_stages") / "stages.so")
+
+
+def compile_stages(cc: list[str], out: Path) -> ctypes.CDLL:
+    """:data:`SOURCES` compiled with the native build's flags (symbols visible, warnings as errors) into
+    ``out``, loaded, with the signatures of the functions these tests call (also used by
+    ``benchmarks/native.py``)."""
     flags = [f for f in CFLAGS if f != "-fvisibility=hidden"]
     cmd = [*cc, *flags, "-Werror", "-pedantic", "-I.", "-o", str(out), *SOURCES, "-lm"]
     r = subprocess.run(cmd, cwd=NATIVE, capture_output=True, text=True, timeout=120)
