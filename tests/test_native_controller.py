@@ -280,6 +280,20 @@ def test_bad_parameters_give_fmi2error_with_the_python_message(native: dict[str,
     assert any(m == expected for m in messages), (expected, messages)
 
 
+@pytest.mark.parametrize("params", [{"daa_dmod": -5.0}, {"daa_look_ahead": 0.5}, {"daa_enabled": 2}])
+def test_well_clear_parameters_out_of_range_give_fmi2error_naming_the_table_range(
+    native: dict[str, Path], params: dict
+) -> None:
+    """The layer's parameters are range-checked by the wrapper from the variable table, as every parameter:
+    fmi2Error, and the message of the Python's check (fmu_src/fmi/variables.py value_problem)."""
+    with pytest.raises(ConfigError) as e:
+        controller_config(params)
+    with pytest.raises(FMICallException) as f:
+        Native(native["controller"], params)
+    assert f.value.status == 3  # fmi2Error
+    assert any(m == f"parameter {e.value}" for _, m in _LAST_LOG[0]), (str(e.value), _LAST_LOG[0])
+
+
 def test_a_horizon_other_than_the_generated_one_is_refused(native: dict[str, Path]) -> None:
     with pytest.raises(FMICallException):
         Native(native["controller"], {"horizon_steps": 40})

@@ -73,8 +73,9 @@ API void t_scaling(MpcQp *qp, double *D, double *E, double *c)
 
 @pytest.fixture(scope="module")
 def recorded() -> dict:
-    """The default controller's QP calls in a closed loop against a head-on intruder, with the Python results."""
-    ctrl = build_controller({})
+    """The default controller's QP calls in a closed loop against a head-on intruder, with the Python results
+    (without the well-clear layer, which would resolve the encounter before the keep-out rows are needed)."""
+    ctrl = build_controller({"daa_enabled": 0})
     qp, ops = ctrl.qp, []
     solve, keepout, soft = qp.solve, qp.set_keepout, qp.set_soft_bounds
 

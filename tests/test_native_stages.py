@@ -1,10 +1,11 @@
 """The controller's stages in C (issue 15) held equal to the Python that defines them.
 
-``fmu_src/export/native/{guidance,gate,protection,wind}.c`` are compiled once per module into a
+``fmu_src/export/native/{guidance,gate,protection,wind,daa}.c`` are compiled once per module into a
 shared library (the compiler of :func:`fmu_src.mpc.kernels.find_c_compiler`, the native build's
 flags but with visible symbols) and called with ctypes. Each function is compared with
-:mod:`fmu_src.mpc.guidance`, :mod:`fmu_src.mpc.gate`, :mod:`fmu_src.mpc.protection` and
-:mod:`fmu_src.mpc.wind` on seeded random inputs and on the calls the Python controller made in
+:mod:`fmu_src.mpc.guidance`, :mod:`fmu_src.mpc.gate`, :mod:`fmu_src.mpc.protection`,
+:mod:`fmu_src.mpc.wind` and :class:`fmu_src.mpc.daa.DaaStage` on seeded random inputs and on the
+calls the Python controller made in
 two real closed-loop flights (the library controller flying :class:`plant.integrators.RigidBodyPlant`):
 a mission in wind with fly-by, tight, fly-over and last-waypoint turns, and the glitch fuzz of
 ``tests/glitch_fuzz.py`` with head-on intruders.
