@@ -1349,3 +1349,44 @@ def test_daa_state_round_trip_and_refusals(lib) -> None:
         rc, msg = c.set_state(bad)
         assert rc == -1 and msg == f"controller state: {text}", msg
         assert same_bits(c.state(), good)  # unchanged
+
+
+@pytest.mark.parametrize(
+    "variant",
+    [
+        {"priority": (3,)},  # speed only: the speed band and its senses
+        {"priority": (2, 1), "edge_margin": 0},
+        {"priority": (3, 2, 1), "edge_margin": 3, "stand_on_time": 30.0},
+        {"n_tracks": 90, "vs_step": 1.0, "gs_step": 2.0, "piece_dt": 2.0, "look_ahead": 60.0},
+    ],
+)
+def test_daa_stage_with_other_layer_settings(lib, variant: dict) -> None:
+    """The C takes every setting of the layer from its configuration: other priorities (speed first, vertical
+    first), edge margins, stand-on times, grids, chords and look-ahead, on 120 random encounters each; the
+    same outputs and state as the Python, bit for bit."""
+    from fmu_src.mpc.resolution import ResolutionKind
+
+    band_keys = {"n_tracks", "vs_step", "gs_step", "piece_dt", "look_ahead"}
+    rng = np.random.default_rng(len(str(variant)))
+    seen = set()
+    for k in range(120):
+        py = _daa_stage(bool(k % 2), **({"look_ahead": variant["look_ahead"]} if "look_ahead" in variant else {}))
+        st = py.layer.settings
+        bands = dataclasses.replace(st.bands, **{n: v for n, v in variant.items() if n in band_keys})
+        kinds = tuple(ResolutionKind(v) for v in variant.get("priority", st.priority))
+        rest = {n: v for n, v in variant.items() if n not in band_keys and n != "priority"}
+        py.layer.settings = dataclasses.replace(st, bands=bands, priority=kinds, **rest)
+        c = CDaa(lib, py)
+        n = int(rng.choice([1, 2, 3]))
+        geom = [GEOMETRIES[int(i)] for i in rng.integers(0, len(GEOMETRIES), n)]
+        wind = None if k % 3 else rng.uniform(-15.0, 15.0, 3) * [1, 1, 0]
+        v_n, psi, psi_cmd, z_target, p_n_z, obs = _random_encounter(rng, geom, wind)
+        for j in range(3):  # three samples: the second and third hold (or leave) the first one's resolution
+            obs.p[:] += (obs.v - v_n) * (0.0 if j == 0 else 1.0)  # one second on
+            want = py.step(float(k + j), v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+            got = c.step(float(k + j), v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+            e, m = _compare_daa(got, want, (variant, k, j))
+            assert e == m and same_bits(c.state(), daa_state_array(py.get_state())), (variant, k, j)
+            seen.add(want.kind)
+    allowed = {0, *variant.get("priority", (1, 2, 3))}
+    assert seen <= allowed and len(seen) >= 2, seen
