@@ -147,6 +147,30 @@ def test_a_non_finite_traffic_input_flies_the_mission_and_says_so() -> None:
     assert out.messages and "detect and avoid skipped" in out.messages[0]
 
 
+def test_the_held_class_ends_when_the_traffic_is_gone() -> None:
+    """The class is held over a conflict; when the traffic leaves the slots the conflict is over: a new one
+    reports its own class, not the one held from before."""
+    from fmu_src.mpc.avoidance import Obstacles
+
+    def slot(p, v):
+        return Obstacles(np.array([0]), np.array([False]), np.array([p], float), np.array([v], float), np.array([0.0]))
+
+    stage = DaaStage(DaaSettings(), build_controller({}).config.limits, 75.0, True, 9.80665)
+    own = np.array([75.0, 0.0, 0.0])
+    head_on = slot([6000.0, 0.0, 0.0], [-75.0, 0.0, 0.0])
+    out = stage.step(0.0, own, 0.0, 0.0, -1000.0, -1000.0, head_on, None)
+    assert out.conflict and out.encounter_class == EncounterClass.HEAD_ON
+    empty = Obstacles(np.zeros(0, int), np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+    out = stage.step(0.1, own, 0.0, 0.0, -1000.0, -1000.0, empty, None)
+    assert not out.conflict and out.encounter_class == EncounterClass.NO_CONFLICT
+    assert stage.get_state()["held"] is None
+    # From the right, 90 deg, meeting 60 s ahead.
+    right = slot([4500.0, 4500.0, 0.0], [0.0, -75.0, 0.0])
+    out = stage.step(0.2, own, 0.0, 0.0, -1000.0, -1000.0, right, None)
+    assert out.conflict and out.encounter_class == EncounterClass.CONVERGING_RIGHT
+    assert out.ownship_role == OwnshipRole.GIVE_WAY
+
+
 @pytest.mark.parametrize("wind", [None, np.array([0.0, -20.0, 0.0])], ids=["calm", "20 m/s from the east"])
 def test_the_stage_state_round_trip_repeats_the_commands(wind) -> None:
     """Saving and restoring the controller mid-resolution repeats the next commands bit for bit."""

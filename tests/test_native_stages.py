@@ -1236,11 +1236,14 @@ def test_daa_stage_on_random_encounters(lib, monkeypatch) -> None:
     assert exact == total
 
 
-def _fly_encounter(lib, intruders, wind, steps: int, speed_air: bool = True, restore_at: int | None = None):
+def _fly_encounter(
+    lib, intruders, wind, steps: int, speed_air: bool = True, restore_at: int | None = None, unseen: range = range(0)
+):
     """A kinematic ownship flies the Python stage's commands (turn at 3 deg/s, climb at 5 m/s, 1 m/s^2) for
     ``steps`` samples of 1 s among straight intruders ``[(p_rel, v)]``; the C stage gets the same inputs.
     Every sample's outputs and hidden state are compared; at ``restore_at`` the C stage is rebuilt from a
-    copy of its state. Returns the kinds and whether a conflict was seen and ended."""
+    copy of its state; over the samples ``unseen`` the slots are empty (the traffic drops out). Returns the
+    kinds and whether a conflict was seen and ended."""
     py = _daa_stage(speed_air)
     c = CDaa(lib, py)
     psi, V, z = 0.0, 75.0, -1000.0
@@ -1258,7 +1261,7 @@ def _fly_encounter(lib, intruders, wind, steps: int, speed_air: bool = True, res
             assert c.set_state(s) == (0, "")
         v_n = np.array([V * math.cos(psi), V * math.sin(psi), 0.0]) + w
         v_n[2] = float(np.clip(z_cmd - p_own[2], -5.0, 5.0))
-        obs = _obstacles([p - p_own for p in p_i], v_i)
+        obs = _obstacles([p - p_own for p in p_i], v_i) if k not in unseen else _obstacles([], [])
         args = (float(k), v_n, psi, crab, -1000.0, float(p_own[2]), obs, wind)
         want = py.step(*args)
         got = c.step(*args)
@@ -1296,6 +1299,14 @@ def test_daa_stage_sequences_hold_the_hysteresis_as_python(lib, name, intruders,
     if name not in ("from_left", "overtaken"):  # (with the right of way the stage may stand on throughout)
         assert any(kinds), name
     assert not conflicts[-1], name  # resolved inside the 200 s
+
+
+def test_daa_stage_drops_the_held_class_with_the_traffic_as_python(lib) -> None:
+    """The traffic leaves the slots mid-resolution for 3 samples and comes back: C equal to Python at every
+    sample (the resolution and the held class end with the traffic, and the new conflict is classified anew)."""
+    intruders = [([9000.0, 150.0, 0.0], [-75.0, 0.0, 0.0])]
+    kinds, conflicts = _fly_encounter(lib, intruders, None, 120, unseen=range(20, 23))
+    assert any(kinds[:20]) and not any(conflicts[20:23]) and any(conflicts[23:])
 
 
 def test_daa_stage_skips_non_finite_inputs_with_the_python_message(lib) -> None:

@@ -723,19 +723,40 @@ def test_head_on_in_a_20_m_s_crosswind_is_classified_by_the_tracks_and_turns_rig
 
 
 def test_recovery_when_well_clear_is_already_lost() -> None:
-    """An intruder 1 km ahead, head-on and co-altitude: every candidate loses well clear now; the one
-    chosen has no NMAC and regains well clear soonest; its regain time agrees with a small-step
-    simulation of its turn."""
+    """An intruder 1 km ahead, head-on and co-altitude, 400 m to the right: every candidate loses well clear
+    now. The one chosen has no NMAC and regains well clear soonest once a left turn (against the head-on
+    rule) is charged the recovery hysteresis, over all three bands (a brute-force choice); the soonest turn's
+    regain time agrees with a small-step simulation of that turn."""
     p_o, v_o, p_i, v_i = _encounter(180.0, V, t_cpa=8.0, miss=(0.0, 400.0, 0.0))
     res = _first(p_o, v_o, p_i, v_i)
     assert res.recovery and res.conflict and res.time_to_lowc == 0.0
-    b = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF)
+    assert res.encounter_class == C.HEAD_ON
+    b = compute_bands(p_o, v_o, p_i[None], v_i[None], PERF).with_recovery()
+    hyst = ResolutionSettings().recovery_hysteresis
+    costs = []  # (cost, kind, value) of every feasible candidate without an NMAC
+    for kind, band in (
+        (ResolutionKind.HEADING, b.track),
+        (ResolutionKind.VERTICAL, b.vertical_speed),
+        (ResolutionKind.SPEED, b.ground_speed),
+    ):
+        ok = band.feasible & ~band.nmac
+        if kind == ResolutionKind.HEADING:
+            ok &= np.abs(_wrap(band.values)) <= ResolutionSettings().max_track_change + 1e-9
+            left = _wrap(band.values) < 0.0
+        else:
+            left = np.zeros(band.values.shape, bool)
+        costs += [(band.t_regain[j] + hyst * left[j], kind, band.values[j]) for j in np.flatnonzero(ok)]
+    cost, kind, value = min(costs, key=lambda c: c[0])
+    chosen = {
+        ResolutionKind.HEADING: res.track_ref,
+        ResolutionKind.VERTICAL: res.vz_ref,
+        ResolutionKind.SPEED: res.gs_ref,
+    }[res.kind]
+    assert res.kind == kind and chosen == pytest.approx(value)
+    # The soonest turn (here a left one) against a small-step simulation: the last sampled violation.
     trk = b.track
-    i = int(np.argmin(np.abs(_wrap(trk.values - res.track_ref)))) if res.kind == ResolutionKind.HEADING else None
-    assert res.kind == ResolutionKind.HEADING and not trk.nmac[i]
     ok = trk.feasible & ~trk.nmac & (np.abs(_wrap(trk.values)) <= ResolutionSettings().max_track_change + 1e-9)
-    assert trk.t_regain[i] == pytest.approx(trk.t_regain[ok].min())
-    # The small-step simulation of that turn: the last sampled violation.
+    i = int(np.flatnonzero(ok)[np.argmin(trk.t_regain[ok])])
     dt = 0.01
     t = np.arange(1, 9001) * dt
     psi_t = float(trk.values[i])

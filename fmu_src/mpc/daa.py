@@ -148,8 +148,8 @@ class DaaStage:
         if not self.enabled:
             return out
         idx = traffic(obs)
-        if not idx.size:
-            self.layer.reset()
+        if not idx.size:  # no traffic: no resolution, and no conflict whose class is held
+            self.reset()
             return out
         # The mission's ground track: the commanded heading less the crab the aircraft flies now.
         chi = math.atan2(float(v_n[1]), float(v_n[0]))

@@ -577,7 +577,15 @@ def resolve(
     bands = bands.with_recovery()
     trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
     held = (new.kind, new.sense) if state.active else (0, 0)
-    kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held)
+    # The rules still pick among recoveries: a candidate that breaks one (a left turn head-on or
+    # overtaking, a track ahead of a converging intruder on our right, a descent when overtaken) must
+    # regain well clear recovery_hysteresis sooner to be taken.
+    broken = (
+        (must_right & (d_trk < 0.0)) | ~np.broadcast_to(behind_ok, d_trk.shape),
+        overtaken & (d_vs > 0.0),
+        np.zeros(d_gs.shape, bool),
+    )
+    kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held, broken)
     s = int(np.sign([d_trk, -d_vs, d_gs][kind - 1][i]))
     return _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
 
@@ -609,29 +617,30 @@ def _best_cost(delta: np.ndarray, ok: np.ndarray, sign: int) -> float:
 
 
 def _recovery_choice(
-    trk: Band, vsb: Band, gsb: Band, d_trk, d_vs, d_gs, settings, held: tuple[int, int]
+    trk: Band, vsb: Band, gsb: Band, d_trk, d_vs, d_gs, settings, held: tuple[int, int], broken: tuple
 ) -> tuple[int, int]:
     """The candidate of any kind that regains well clear soonest, without an NMAC if one exists.
 
     Leaving the kind and sense ``held`` costs :attr:`ResolutionSettings.recovery_hysteresis` seconds
-    (noise alone must not flip the side). Ties go to the smaller change, measured in grid steps, and to
-    the kind earlier in the priority.
+    (noise alone must not flip the side), and so does a candidate that breaks a rule of the air
+    (``broken``: one boolean array per kind, track, vertical speed, ground speed). Ties go to the smaller
+    change, measured in grid steps, and to the kind earlier in the priority.
     """
     by_kind = {
-        ResolutionKind.HEADING: (trk, d_trk, 2.0 * math.pi / settings.bands.n_tracks),
-        ResolutionKind.VERTICAL: (vsb, d_vs, settings.bands.vs_step),
-        ResolutionKind.SPEED: (gsb, d_gs, settings.bands.gs_step),
+        ResolutionKind.HEADING: (trk, d_trk, 2.0 * math.pi / settings.bands.n_tracks, broken[0]),
+        ResolutionKind.VERTICAL: (vsb, d_vs, settings.bands.vs_step, broken[1]),
+        ResolutionKind.SPEED: (gsb, d_gs, settings.bands.gs_step, broken[2]),
     }
     keys, refs = [], []
     for rank, kind in enumerate(settings.priority):
-        band, delta, step = by_kind[ResolutionKind(kind)]
+        band, delta, step, bad = by_kind[ResolutionKind(kind)]
         ok = band.feasible.copy()
         if kind == ResolutionKind.HEADING:
             ok &= np.abs(delta) <= settings.max_track_change + 1e-9
         idx = np.flatnonzero(ok)
         sense = np.sign(-delta[idx] if kind == ResolutionKind.VERTICAL else delta[idx])
         switch = (int(kind) != held[0]) | (sense != held[1]) if held[0] else np.zeros(idx.size, bool)
-        t = band.t_regain[idx] + settings.recovery_hysteresis * switch
+        t = band.t_regain[idx] + settings.recovery_hysteresis * (np.asarray(switch, float) + bad[idx])
         keys.append(np.stack([band.nmac[idx], t, np.abs(delta[idx]) / step, np.full(idx.size, rank)]))
         refs.append(np.stack([np.full(idx.size, int(kind)), idx]))
     key, ref = np.concatenate(keys, axis=1), np.concatenate(refs, axis=1)

@@ -715,8 +715,11 @@ static int try_kind(const Ctx *x, const ResState *st, int kind, int rules_apply,
     return 0;
 }
 
-/* _recovery_choice: (kind, index within its band) */
-static void recovery_choice(const Ctx *x, int held_kind, int held_sense, int *kind_out, int *i_out)
+/* _recovery_choice: (kind, index within its band); a candidate that breaks a rule of the air (a left turn
+   with must_right, a track ahead of a converging intruder on our right (bo[j] == 0), a descent when
+   overtaken) costs recovery_hysteresis seconds, like leaving the held kind and sense. */
+static void recovery_choice(const Ctx *x, int held_kind, int held_sense, int must_right, int overtaken,
+                            const int *bo, int *kind_out, int *i_out)
 {
     const DaaConfig *c = x->c;
     const Bands *b = x->b;
@@ -735,7 +738,9 @@ static void recovery_choice(const Ctx *x, int held_kind, int held_sense, int *ki
             if (!ok) continue;
             double sense = np_sign(kind == DAA_KIND_VERTICAL ? -dlt : dlt);
             int sw = held_kind ? (kind != held_kind || sense != (double)held_sense) : 0;
-            double key[4] = {(double)b->nmac[i], b->t_regain[i] + c->recovery_hysteresis * (double)sw,
+            int bad = kind == DAA_KIND_HEADING ? ((must_right && dlt < 0.0) || (bo && !bo[j]))
+                                               : (kind == DAA_KIND_VERTICAL ? (overtaken && dlt > 0.0) : 0);
+            double key[4] = {(double)b->nmac[i], b->t_regain[i] + c->recovery_hysteresis * ((double)sw + (double)bad),
                              fabs(dlt) / step, (double)rank};
             int better = !found;
             for (int q = 0; q < 4 && !better; ++q) {
@@ -923,7 +928,7 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
             recovery_terms(&b, c);
             int held_kind = state->active ? nw.kind : 0, held_sense = state->active ? nw.sense : 0;
             int kind, i;
-            recovery_choice(&x, held_kind, held_sense, &kind, &i);
+            recovery_choice(&x, held_kind, held_sense, must_right, overtaken, bo, &kind, &i);
             double dlt = x.delta[b.start[kind - 1] + i]; /* d_trk, -d_vs, d_gs */
             int s = (int)np_sign(dlt);
             apply_candidate(&x, &nw, kind, i, s, 1, res);
@@ -1003,9 +1008,10 @@ void daa_step(DaaStage *s, double t, const double v_n[3], double psi, double psi
         for (int e = 0; e < 3; ++e) v_intr[m][e] = w[e];
         ++m;
     }
-    if (m == 0) {
+    if (m == 0) { /* no traffic: no resolution, and no conflict whose class is held */
         s->active = s->kind = s->sense = s->clearing = 0;
         s->value = s->clear_since = 0.0;
+        s->has_held = s->held_class = s->held_role = 0;
         return;
     }
     double chi = atan2(v_n[1], v_n[0]);
