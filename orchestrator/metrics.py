@@ -318,19 +318,31 @@ class _Track:
         Position (m) and ground velocity (m/s), NED.
     deviation : numpy.ndarray, shape (n,)
         Horizontal distance from its mission course, m.
+    mission_v_n : numpy.ndarray, shape (n, 3)
+        Its velocity had it flown its mission course (the active leg's course at its horizontal
+        ground speed, and its vertical speed), NED, m/s: what the encounter is classified with, so
+        that a turn in progress (the fly-by turn onto a new leg, or an avoidance) does not decide the
+        class.
     """
 
     name: str
     p_n: np.ndarray
     v_n: np.ndarray
     deviation: np.ndarray
+    mission_v_n: np.ndarray
 
 
 def _aircraft_track(ac: AircraftRecord) -> _Track:
     """An aircraft: its mission course is the guidance's active leg or fly-by arc (``cross_track_error``)."""
     p = np.column_stack([ac.signal(n) for n in ("p_n_x", "p_n_y", "p_n_z")])
     v = np.column_stack([ac.signal(n) for n in ("v_n_x", "v_n_y", "v_n_z")])
-    return _Track(ac.name, p, v, np.abs(ac.signal("cross_track_error")))
+    mission_v = v
+    if len(ac.waypoints_ned):
+        courses = fp.leg_courses(p[0], ac.waypoints_ned)
+        c = courses[np.clip(ac.signal("wp_index").astype(int), 0, len(courses) - 1)]
+        gs = np.hypot(v[:, 0], v[:, 1])
+        mission_v = np.column_stack([gs * np.cos(c), gs * np.sin(c), v[:, 2]])
+    return _Track(ac.name, p, v, np.abs(ac.signal("cross_track_error")), mission_v)
 
 
 def _object_track(name: str, p: np.ndarray, t: np.ndarray) -> _Track:
@@ -338,7 +350,7 @@ def _object_track(name: str, p: np.ndarray, t: np.ndarray) -> _Track:
     v = np.gradient(p, t, axis=0) if len(t) > 1 else np.zeros_like(p)
     d = p[:, :2] - p[0, :2]
     u = v[0, :2] / max(float(np.hypot(*v[0, :2])), 1e-9)
-    return _Track(name, p, v, np.abs(d[:, 0] * u[1] - d[:, 1] * u[0]))
+    return _Track(name, p, v, np.abs(d[:, 0] * u[1] - d[:, 1] * u[0]), v)
 
 
 #: Where the aircraft that gave way passed the other, by the class it saw: crossing classes say
@@ -441,8 +453,9 @@ def _moving_pair(
     seen_a = seen_b = enc.EncounterClass.NO_CONFLICT
     if k_det is not None:
         k = k_det
-        seen_a = enc.EncounterClass(int(enc.classify(a.p_n[k], a.v_n[k], b.p_n[k], b.v_n[k])))
-        seen_b = enc.EncounterClass(int(enc.classify(b.p_n[k], b.v_n[k], a.p_n[k], a.v_n[k])))
+        va, vb = a.mission_v_n[k], b.mission_v_n[k]
+        seen_a = enc.EncounterClass(int(enc.classify(a.p_n[k], va, b.p_n[k], vb)))
+        seen_b = enc.EncounterClass(int(enc.classify(b.p_n[k], vb, a.p_n[k], va)))
     first = k_det if k_det is not None and k_det <= k_h else 0
     dev = {x.name: float(np.max(x.deviation[first : k_h + 1])) for x in (a, b)}
     largest = max(dev.values())
@@ -505,7 +518,8 @@ def encounter_metrics(result: RunResult) -> list[dict]:
     * ``detection_time``: the first row on which the pair is in conflict
       (:func:`fmu_src.mpc.encounter.in_conflict`: closing, CPA within 180 s and DO-365's miss
       thresholds), s (None: never); ``class_a``, ``class_b``: the encounter class there as
-      ``a`` and as ``b`` see it, and ``role_a``, ``role_b`` (names of
+      ``a`` and as ``b`` see it, an aircraft with the velocity along its active leg's course (a
+      turn in progress does not decide the class), and ``role_a``, ``role_b`` (names of
       :class:`~fmu_src.mpc.encounter.EncounterClass`, :class:`~fmu_src.mpc.encounter.OwnshipRole`);
     * ``deviation_a``, ``deviation_b``: the largest horizontal distance of each from its
       mission course from the detection (or the start) to the horizontal CPA, m: an

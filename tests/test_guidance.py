@@ -166,13 +166,19 @@ def test_switch_within_acceptance_radius() -> None:
 
 
 def test_switch_on_passing_normal_plane() -> None:
+    """Past the plane through wp0 normal to the leg: passed when within half a turn radius of the leg; far
+    to the side (1 km, where an avoidance may leave it) it is flown to directly instead of skipped."""
+    half_r = 0.5 * turn_radius(CFG.speed_cmd, 0.0, CFG.bank_turn, CFG.g)
     g = _mission()
-    # far to the side (1 km), but 1 m beyond the plane through wp0 normal to the leg
-    g.update(np.array([2001.0, -1000.0, -1000.0]))
+    g.update(np.array([2001.0, -(half_r - 1.0), -1000.0]))
     assert g.index == 1
     g2 = _mission()
-    g2.update(np.array([1999.0, -1000.0, -1000.0]))
+    g2.update(np.array([1999.0, -(half_r - 1.0), -1000.0]))
     assert g2.index == 0
+    g3 = _mission()
+    p = np.array([2001.0, -1000.0, -1000.0])
+    g3.update(p)
+    assert g3.index == 0 and g3.direct_to(p)
 
 
 def test_several_switches_in_one_update() -> None:
@@ -463,10 +469,16 @@ def test_fly_by_switches_at_the_anticipation_distance_and_leaves_the_arc_at_its_
     assert e == pytest.approx(0.0, abs=1e-9) and psi_cmd == pytest.approx(0.5 * math.pi, abs=1e-12)
 
 
-def test_far_off_the_leg_at_the_turn_the_next_leg_is_intercepted_directly() -> None:
+def test_far_off_the_leg_at_the_turn_the_waypoint_is_not_passed() -> None:
+    """0.6 R left of the leg where the turn would start: the waypoint is flown to directly, not skipped
+    (see test_a_waypoint_reached_far_off_its_leg_is_flown_to_not_skipped); 0.4 R: the turn starts."""
     g = _flyby_mission()
-    g.update(np.array([4000.0 - R_CALM + 1.0, -0.6 * R_CALM, -1000.0]))  # 0.6 R left of the leg
-    assert g.index == 1 and g.arc is None
+    p = np.array([4000.0 - R_CALM + 1.0, -0.6 * R_CALM, -1000.0])
+    g.update(p)
+    assert g.index == 0 and g.arc is None and g.direct_to(p)
+    p[1] = -0.4 * R_CALM
+    g.update(p)
+    assert g.index == 1 and g.arc is not None and not g.direct_to(p)
 
 
 def test_path_ahead_on_a_straight_leg_towards_a_turn_in_calm_air() -> None:
@@ -554,3 +566,38 @@ def test_a_mission_with_the_wrong_number_of_fly_over_flags_is_a_config_error() -
         Mission(((1.0, 0.0, 0.0), (2.0, 0.0, 0.0), (3.0, 0.0, 0.0)), 75.0, 0, 150.0, 800.0, (True, False))
     m = Mission(((1.0, 0.0, 0.0), (2.0, 0.0, 0.0)), 75.0, 0, 150.0, 800.0)
     assert m.fly_over_flags() == (False, False)
+
+
+@pytest.mark.parametrize("fly_over", [False, True], ids=["fly-by", "fly-over"])
+def test_a_waypoint_reached_far_off_its_leg_is_flown_to_not_skipped(fly_over: bool) -> None:
+    """An avoidance left the aircraft 1.5 km right of its leg, abeam the turn: the waypoint is not
+    passed. The guidance commands the course straight to it (the bearing, independent geometry), a point
+    mass flying those commands at 75 m/s and at most 3 deg/s comes back within half a turn radius of the
+    leg near the waypoint, and only then is the waypoint passed."""
+    wp = np.array([[6000.0, 0.0, -1000.0], [6000.0, 6000.0, -1000.0]])
+    g = WaypointGuidance(wp, CFG, np.array([0.0, 0.0, -1000.0]), 0.0, [fly_over, False])
+    far = 0.5 * turn_radius(CFG.speed_cmd, 0.0, CFG.bank_turn, CFG.g)
+    # Left of the leg (west), 1.5 km: inside the fly-by turn's anticipation, or past the fly-over waypoint.
+    p = np.array([6100.0 if fly_over else 5900.0, -1500.0, -1000.0])
+    psi = 0.0
+    g.update(p)
+    assert g.index == 0 and g.direct_to(p)
+    psi_cmd, _, xtrack = g.commands(p, np.array([75.0, 0.0, 0.0]), psi)
+    assert psi_cmd == pytest.approx(math.atan2(0.0 - p[1], 6000.0 - p[0]))
+    assert xtrack == pytest.approx(-1500.0)  # still the leg's cross-track
+    assert np.all(g.path_ahead(p, np.array([75.0, 0.0, 0.0]), np.array([1.0, 5.0, 20.0])).heading_change == 0.0)
+    passed_at = None
+    for _ in range(3000):  # 300 s at 0.1 s
+        g.update(p)
+        if g.index > 0:
+            passed_at = p.copy()
+            break
+        psi_cmd, _, _ = g.commands(p, 75.0 * np.array([math.cos(psi), math.sin(psi), 0.0]), psi)
+        psi += float(np.clip(wrap_angle(psi_cmd - psi), -math.radians(0.3), math.radians(0.3)))
+        p = p + 7.5 * np.array([math.cos(psi), math.sin(psi), 0.0])
+    assert passed_at is not None
+    e_leg = passed_at[1] - 0.0  # the leg runs north along east = 0
+    if fly_over:
+        assert math.hypot(*(passed_at[:2] - wp[0, :2])) <= CFG.acceptance_radius + 7.5 or abs(e_leg) <= far
+    else:
+        assert abs(e_leg) <= far

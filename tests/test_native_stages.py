@@ -655,17 +655,24 @@ def _kinematic_flight(g, rng, steps: int, wind) -> None:
 def test_guidance_on_random_missions(lib, monkeypatch) -> None:
     """30 random missions (random legs from 50 m to 8 km, fly-over flags, winds, settings) flown by a
     point mass under the guidance, with and without wind: the C guidance equal at every call, through
-    fly-by arcs, turns over 120 degrees, fly-overs, and fly-by turns begun far off the leg (intercepted
-    directly, without the arc)."""
+    fly-by arcs, turns over 120 degrees, fly-overs, and waypoints reached far off the leg (flown to
+    directly until the aircraft is back near the leg)."""
     rec = _Recorder(monkeypatch)
-    arcs = {"entered": 0, "skipped": 0}  # the fly-by turns started on the arc, and those intercepted directly
+    arcs = {"entered": 0, "direct": 0}  # the fly-by turns started on the arc, and the samples flown direct-to
     orig_start_arc = guid_mod.WaypointGuidance._start_arc
+    orig_direct_to = guid_mod.WaypointGuidance.direct_to
 
     def start_arc(self, i, t, e_line):
         orig_start_arc(self, i, t, e_line)
-        arcs["entered" if self.arc is not None else "skipped"] += 1
+        arcs["entered"] += self.arc is not None
+
+    def direct_to(self, p_n):
+        out = orig_direct_to(self, p_n)
+        arcs["direct"] += out
+        return out
 
     monkeypatch.setattr(guid_mod.WaypointGuidance, "_start_arc", start_arc)
+    monkeypatch.setattr(guid_mod.WaypointGuidance, "direct_to", direct_to)
     rng = np.random.default_rng(3)
     for i in range(30):
         m = int(rng.integers(0, 7))
@@ -680,7 +687,7 @@ def test_guidance_on_random_missions(lib, monkeypatch) -> None:
         _kinematic_flight(g, rng, 150, wind)
     counts = _replay_guidance(lib, rec)
     assert counts["update"] == 30 * 150 and counts["arc"] > 100 and counts["switch"] > 30
-    assert arcs["entered"] >= 5 and arcs["skipped"] >= 5, arcs
+    assert arcs["entered"] >= 5 and arcs["direct"] >= 50, arcs
 
 
 def test_hypot_is_pythons(lib) -> None:

@@ -399,18 +399,45 @@ class WaypointGuidance:
             tx, ty, _ = self._leg(i)
             to_go = (wx - px) * tx + (wy - py) * ty
             t = self.turn(i)
+            e_line = self._path_here(p_n)[1]  # no arc yet: the leg's cross-track
             if t is not None and t.fly_by:
-                if to_go > t.anticipation:
+                if to_go > t.anticipation or abs(e_line) > self._far_off():
                     break
-                self._start_arc(i, t, self._path_here(p_n)[1])  # no arc yet: the leg's cross-track
+                self._start_arc(i, t, e_line)
             else:
                 arrived = math.hypot(px - wx, py - wy) <= self.cfg.acceptance_radius
-                if not (arrived or to_go <= 0.0):
+                if not (arrived or (to_go <= 0.0 and abs(e_line) <= self._far_off())):
                     break
             self.leg_start = self.wp[i].copy()
             self.index += 1
             if self.index >= len(self.wp):
                 self.complete = True
+
+    def _far_off(self) -> float:
+        """Farther than this from its leg (m), the aircraft does not pass the active waypoint: half the
+        radius of the reference turn in the present wind (a fly-by turn starts only within it)."""
+        c = self.cfg
+        return 0.5 * turn_radius(c.speed_cmd, self.wind_speed, c.bank_turn, c.g)
+
+    def direct_to(self, p_n: np.ndarray) -> bool:
+        """The aircraft is where the active waypoint would be passed (the start of its fly-by turn, or
+        abeam a fly-over or the last waypoint) but farther than :meth:`_far_off` from the leg (an
+        avoidance carried it there): the waypoint is not skipped, the guidance flies straight to it.
+
+        :meth:`update` passes it once the aircraft is back within that distance of the leg (or within
+        the acceptance radius of a fly-over or last waypoint). This is the same test as there, for the
+        position ``p_n`` (NED, m) of the last :meth:`update`.
+        """
+        if self.complete or self.arc is not None:
+            return False
+        i = self.index
+        tx, ty, _ = self._leg(i)
+        px, py = float(p_n[0]), float(p_n[1])
+        wx, wy = float(self.wp[i, 0]), float(self.wp[i, 1])
+        to_go = (wx - px) * tx + (wy - py) * ty
+        t = self.turn(i)
+        at = to_go <= (t.anticipation if t is not None and t.fly_by else 0.0)
+        return at and abs(self._path_here(p_n)[1]) > self._far_off()
 
     def _path_here(self, p_n: np.ndarray) -> tuple[float, float]:
         """Course of the active path (leg or arc) at the position (rad) and the cross-track error (m)."""
@@ -432,14 +459,21 @@ class WaypointGuidance:
         Returns
         -------
         psi_cmd : float
-            Heading command, rad (wrapped): the line-of-sight course minus the measured crab.
+            Heading command, rad (wrapped): the line-of-sight course (the course straight to the
+            waypoint while :meth:`direct_to`) minus the measured crab.
         z_target : float
             Target NED down position, m.
         cross_track : float
             Signed distance right of the active leg or fly-by arc, m (0 when the mission is complete).
         """
         chi_path, e = self._path_here(p_n)
-        chi_cmd = chi_path - math.atan(e / self.cfg.los_distance) if not self.complete else chi_path
+        if self.direct_to(p_n):  # straight to the waypoint; the cross-track is still the leg's
+            i = self.index
+            chi_cmd = math.atan2(float(self.wp[i, 1]) - float(p_n[1]), float(self.wp[i, 0]) - float(p_n[0]))
+        elif not self.complete:
+            chi_cmd = chi_path - math.atan(e / self.cfg.los_distance)
+        else:
+            chi_cmd = chi_path
         z_t = self.final_z if self.complete else float(self.wp[self.index][2])
         ground = math.hypot(float(v_n[0]), float(v_n[1]))
         crab = float(wrap_angle(math.atan2(v_n[1], v_n[0]) - psi)) if ground > 1.0 else 0.0
@@ -505,6 +539,9 @@ class WaypointGuidance:
         else:
             v_g0, crab0 = (float(x) for x in _wind_triangle(chi0, V, wind))
         tau = np.asarray(tau, float)
+        if self.direct_to(p_n):  # straight to the waypoint
+            zero = np.zeros(len(tau))
+            return PathAhead(zero, zero)
         # Far enough for the fastest ground speed of the horizon (a tail wind after a turn).
         reach = (v_g0 + (0.0 if wind is None else 2.0 * math.hypot(*wind))) * float(tau[-1]) + 1.0
         lengths, curv = self._segments(p_n, reach)

@@ -253,6 +253,30 @@ static void path_here(const WaypointGuidance *g, const double p_n[3], double *ch
     *e = (px - g->leg_start[0]) * -ty + (py - g->leg_start[1]) * tx;
 }
 
+/* WaypointGuidance._far_off: farther than this from its leg (m), the aircraft does not pass the
+ * active waypoint (half the radius of the reference turn in the present wind). */
+static double far_off(const WaypointGuidance *g)
+{
+    const GuidanceConfig *c = &g->cfg;
+    return 0.5 * turn_radius(c->speed_cmd, g->wind_speed, c->bank_turn, c->g);
+}
+
+int guidance_direct_to(const WaypointGuidance *g, const double p_n[3])
+{
+    if (g->complete || g->has_arc) return 0;
+    int i = g->index;
+    double tx, ty;
+    leg(g, i, &tx, &ty, NULL);
+    double px = p_n[0], py = p_n[1];
+    double to_go = (g->wp[i][0] - px) * tx + (g->wp[i][1] - py) * ty;
+    GuidTurn t;
+    int has_turn = turn_at(g, i, &t);
+    int at = to_go <= (has_turn && t.fly_by ? t.anticipation : 0.0);
+    double chi, e;
+    path_here(g, p_n, &chi, &e);
+    return at && fabs(e) > far_off(g);
+}
+
 void guidance_update(WaypointGuidance *g, const double p_n[3], const double *wind_n)
 {
     g->wind_speed = wind_n == NULL ? 0.0 : py_hypot(wind_n[0], wind_n[1]);
@@ -274,14 +298,14 @@ void guidance_update(WaypointGuidance *g, const double p_n[3], const double *win
         double to_go = (wx - px) * tx + (wy - py) * ty;
         GuidTurn t;
         int has_turn = turn_at(g, i, &t);
+        double chi, e;
+        path_here(g, p_n, &chi, &e); /* no arc yet: the leg's cross-track */
         if (has_turn && t.fly_by) {
-            if (to_go > t.anticipation) break;
-            double chi, e;
-            path_here(g, p_n, &chi, &e); /* no arc yet: the leg's cross-track */
+            if (to_go > t.anticipation || fabs(e) > far_off(g)) break;
             start_arc(g, i, &t, e);
         } else {
             int arrived = py_hypot(px - wx, py - wy) <= g->cfg.acceptance_radius;
-            if (!(arrived || to_go <= 0.0)) break;
+            if (!(arrived || (to_go <= 0.0 && fabs(e) <= far_off(g)))) break;
         }
         for (int j = 0; j < 3; ++j) g->leg_start[j] = g->wp[i][j];
         g->index += 1;
@@ -294,7 +318,11 @@ void guidance_commands(const WaypointGuidance *g, const double p_n[3], const dou
 {
     double chi_path, e;
     path_here(g, p_n, &chi_path, &e);
-    double chi_cmd = !g->complete ? chi_path - atan(e / g->cfg.los_distance) : chi_path;
+    double chi_cmd;
+    if (guidance_direct_to(g, p_n)) /* straight to the waypoint; the cross-track is still the leg's */
+        chi_cmd = atan2(g->wp[g->index][1] - p_n[1], g->wp[g->index][0] - p_n[0]);
+    else
+        chi_cmd = !g->complete ? chi_path - atan(e / g->cfg.los_distance) : chi_path;
     double z_t = g->complete ? g->final_z : g->wp[g->index][2];
     double ground = py_hypot(v_n[0], v_n[1]);
     double crab = ground > 1.0 ? wrap_angle(atan2(v_n[1], v_n[0]) - psi) : 0.0;
@@ -391,6 +419,10 @@ int guidance_path_ahead(const WaypointGuidance *g, const double p_n[3], const do
         crab0 = 0.0;
     } else {
         wind_triangle(chi0, V, wind_n[0], wind_n[1], &v_g0, &crab0);
+    }
+    if (guidance_direct_to(g, p_n)) { /* straight to the waypoint */
+        for (int i = 0; i < k; ++i) heading_change[i] = turn_rate[i] = 0.0;
+        return 1;
     }
     /* Far enough for the fastest ground speed of the horizon (a tail wind after a turn). */
     double reach = (v_g0 + (wind_n == NULL ? 0.0 : 2.0 * py_hypot(wind_n[0], wind_n[1]))) * tau[k - 1] + 1.0;

@@ -135,6 +135,9 @@ int guidance_init(WaypointGuidance *g, const double (*waypoints_n)[3], int n_wp,
 /* Advance the mission for the position p_n (3, NED, m) in the wind wind_n (3, NED, m/s; NULL:
  * None, calm air): WaypointGuidance.update (arc exit and loss, fly-by anticipation, the skip of an
  * arc far off the leg, fly-over and last-waypoint arrival). */
+/* WaypointGuidance.direct_to: where the active waypoint would be passed but farther than half a turn
+ * radius from its leg: the guidance flies straight to it (1), else 0. */
+int guidance_direct_to(const WaypointGuidance *g, const double p_n[3]);
 void guidance_update(WaypointGuidance *g, const double p_n[3], const double *wind_n);
 
 /* WaypointGuidance.commands at p_n (3, NED, m), v_n (3, NED velocity over ground, m/s) and heading
@@ -146,7 +149,7 @@ void guidance_commands(const WaypointGuidance *g, const double p_n[3], const dou
 /* WaypointGuidance.path_ahead at the k node times tau (s, increasing, k >= 1): p_n (3, NED, m),
  * v_n (3, NED ground velocity, m/s), wind_n (3, NED, m/s; NULL: None, the measured ground speed).
  * Writes heading_change (k, rad, unwrapped) and turn_rate (k, rad/s). Returns 1 when the fast
- * path was taken (the path is straight beyond the horizon: both all zeros), else 0. */
+ * path was taken (straight beyond the horizon, or straight to the waypoint: both all zeros), else 0. */
 int guidance_path_ahead(const WaypointGuidance *g, const double p_n[3], const double v_n[3], const double *tau,
                         int k, const double *wind_n, double *heading_change, double *turn_rate);
 
