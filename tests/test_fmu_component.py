@@ -327,7 +327,10 @@ def test_fmutool_check_is_clean(fmus, key):
 
 
 def test_the_controller_fmu_ships_its_kernels_and_flies_the_same_without_them(fmus, monkeypatch):
-    """The compiled kernels are in the FMU and used; UAVMPC_KERNELS=off gives the same outputs."""
+    """The compiled kernels are in the FMU and used; UAVMPC_KERNELS=off gives the same outputs. The well-clear
+    layer is off: its choice between candidates that regain well clear within a rounding of each other (the
+    intruder is 2.5 km ahead, inside the volume) is discrete, so the kernels' last-bit differences from numpy
+    could pick another one; the MPC's arithmetic is what is compared."""
     import zipfile
 
     from fmu_src import export as build
@@ -344,7 +347,7 @@ def test_the_controller_fmu_ships_its_kernels_and_flies_the_same_without_them(fm
     runs = []
     for env in ("", "off"):
         monkeypatch.setenv(kernels.ENV_VAR, env)
-        c, p = _pair(fmus, f"kern{env}")
+        c, p = _pair(fmus, f"kern{env}", {**MISSION, "daa_enabled": 0})
         try:
             runs.append(_ignore_times(c, _loop(c, p, 0, 150)))
             said = [r.message for r in c.log if "controller arithmetic" in r.message]

@@ -478,13 +478,15 @@ def test_solver_failures_fall_back_to_the_plan_then_the_recovery_as_python(nativ
     cap (50 here, to keep the test short); the shifted plan is flown until it is used up, then the wings-level
     recovery; then solved again. The residual a plan check reports for such a solve (1.34 against 1.38 m/s in
     one sample) is not compared: with data of 1e6 m the roundings of the two builds grow to that size in an
-    unconverged solve; the verdicts, statuses and commands agree."""
+    unconverged solve; the verdicts, statuses and commands agree. The well-clear layer is off: with the
+    intruder 2.5 km ahead it flies a recovery turn from the first sample, whose QPs hit the cap of 50 before
+    the phantom appears, and commands warm-started from unconverged iterates agree only to 1e-7."""
 
     def glitch(k, x, wind, raw):  # noqa: ANN001, ANN202
         if 10 <= k < 42:
             raw[3] = [1, 0, x[0], x[1], x[2], 0.0, 0.0, 0.0, 1e6]
 
-    statuses, with_messages = _glitched_loop(native, 50, glitch, {"qp_max_iter": 50})
+    statuses, with_messages = _glitched_loop(native, 50, glitch, {"qp_max_iter": 50, "daa_enabled": 0})
     assert {0, 2, 3} <= statuses and with_messages >= 30
 
 
