@@ -453,9 +453,10 @@ def _moving_pair(
     seen_a = seen_b = enc.EncounterClass.NO_CONFLICT
     if k_det is not None:
         k = k_det
+        # In conflict there (the recorded motion): the class of the mission courses' geometry.
         va, vb = a.mission_v_n[k], b.mission_v_n[k]
-        seen_a = enc.EncounterClass(int(enc.classify(a.p_n[k], va, b.p_n[k], vb)))
-        seen_b = enc.EncounterClass(int(enc.classify(b.p_n[k], vb, a.p_n[k], va)))
+        seen_a = enc.EncounterClass(int(enc.geometry_class(va, vb)))
+        seen_b = enc.EncounterClass(int(enc.geometry_class(vb, va)))
     first = k_det if k_det is not None and k_det <= k_h else 0
     dev = {x.name: float(np.max(x.deviation[first : k_h + 1])) for x in (a, b)}
     largest = max(dev.values())
@@ -860,7 +861,7 @@ def format_suite(rows: list[dict], avoid: bool) -> str:
             f"| {_dash(r['min_horizontal_miss'])} | {cpa} "
             f"| {r['waypoints']} | {r['max_speed_deviation_percent']:.2f} | {extra} "
             f"| {r['solver_failures']} ({r['unrecovered_failures']}) | {r['step_p99_ms']:.1f} "
-            f"| {r['real_time_factor']:.1f} | {'; '.join(r['encounters']) or '-'} | {r['rules']} "
+            f"| {r['real_time_factor']:.1f} | {'; '.join(r['encounters']) or '-'} | {r['rules'] if avoid else '-'} "
             f"| {'yes' if r['pass'] else 'NO'} |"
         )
     lines.append(
