@@ -45,7 +45,7 @@ from plant.params import AirframeParams
 from plant.state import N_X, STATES
 
 NATIVE = Path(__file__).resolve().parent.parent / "fmu_src" / "export" / "native"
-SOURCES = ("guidance.c", "gate.c", "protection.c", "wind.c", "rigid_body.c")
+SOURCES = ("guidance.c", "gate.c", "protection.c", "wind.c", "rigid_body.c", "pyrepr.c")
 HEADERS = ("guidance.h", "gate.h", "protection.h", "wind.h")
 P = AirframeParams()
 DP = ctypes.POINTER(ctypes.c_double)
@@ -175,7 +175,7 @@ def lib(tmp_path_factory):
         "protection_command": (c_int, [c_void_p, DP, DP, DP, DP, DP, ctypes.POINTER(c_int)]),
         "body_wind": (None, [DP, c_int, DP, DP]),
         "wind_problem": (c_int, [DP, c_int, c_char_p, size_t]),
-        "stage_float_repr": (c_char_p, [c_double, c_char_p]),
+        "py_float_repr": (c_char_p, [c_double, c_char_p]),
     }
     for name, (res, args) in sig.items():
         f = getattr(L, name)
@@ -409,7 +409,7 @@ def test_float_repr_and_wrap_angle(lib) -> None:
     )
     buf = ctypes.create_string_buffer(40)
     for v in vals.tolist():
-        assert lib.stage_float_repr(v, buf).decode() == repr(v)
+        assert lib.py_float_repr(v, buf).decode() == repr(v)
     angles = np.concatenate(
         [
             rng.uniform(-50, 50, 5000),

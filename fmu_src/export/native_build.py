@@ -43,13 +43,13 @@ import numpy as np
 from fmu_src.export.errors import BuildError
 from fmu_src.export.model_description import completed_model_description
 from fmu_src.export.native_steps import COMPILE_TIMEOUT, LINUX_PLATFORM, _c_string, find_c_compiler
-from fmu_src.export.specs import DEFAULT_STEP, DEFAULT_STOP_TIME, SPECS, FmuSpec
+from fmu_src.export.specs import COMMON_FLAGS, DEFAULT_STEP, DEFAULT_STOP_TIME, SPECS, FmuSpec
 from fmu_src.fmi.model_description import LOG_CATEGORIES
 
 #: Folder of the hand-written C sources.
 NATIVE_DIR = Path(__file__).resolve().parent / "native"
 #: The generic wrapper and its model interface, shipped in every native FMU.
-WRAPPER_SOURCES = ("fmi2_cs.c", "fmi2_model.h")
+WRAPPER_SOURCES = ("fmi2_cs.c", "fmi2_model.h", "fmi2_types.h", "pyrepr.c", "pyrepr.h")
 #: Archive folder of the C sources (FMI 2.0 source FMU).
 SOURCES = "sources"
 #: Archive name of the build record (the same member as the pythonfmu build's).
@@ -67,18 +67,9 @@ GENERATION_TOOL = "uavmpc native build (fmu_src/export/native_build.py)"
 CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall", "-Wextra")
 LDFLAGS = ("-s", "-Wl,-z,defs", "-lm")
 
-#: The CoSimulation flags of a native FMU.
-NATIVE_CAPABILITIES = {
-    "needsExecutionTool": False,  # a compiled binary: nothing to install
-    "canHandleVariableCommunicationStepSize": True,
-    "canInterpolateInputs": False,
-    "canRunAsynchronuously": False,
-    "canBeInstantiatedOnlyOncePerProcess": False,
-    "canNotUseMemoryManagementFunctions": True,
-    "providesDirectionalDerivative": False,
-    "canGetAndSetFMUstate": True,
-    "canSerializeFMUstate": True,
-}
+#: The CoSimulation flags of a native FMU: the pythonfmu FMUs' flags, but a compiled binary needs
+#: nothing installed.
+NATIVE_CAPABILITIES = {**COMMON_FLAGS, "needsExecutionTool": False}
 
 
 def _c_double(x: float) -> str:

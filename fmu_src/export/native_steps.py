@@ -41,6 +41,19 @@ NATIVE_PROXY_SOURCE = "export/native/pythonfmu_proxy.c"
 KERNELS_SOURCE = kernels.SOURCE.relative_to(_FMU_SRC).as_posix()
 #: The C source each step compiles, by its key in ``build_info.json``.
 COMPILED_SOURCES = {"native_host": NATIVE_PROXY_SOURCE, "kernels": KERNELS_SOURCE}
+#: The project's headers each compiled source includes: they count in its digest.
+COMPILED_HEADERS = {NATIVE_PROXY_SOURCE: ("export/native/fmi2_types.h",)}
+
+
+def compiled_sha256(fmu_src_dir: Path, rel: str) -> str | None:
+    """SHA-256 of the compiled source ``rel`` (under ``fmu_src_dir``) and its project headers; None if missing."""
+    h = hashlib.sha256()
+    try:
+        for r in (rel, *COMPILED_HEADERS.get(rel, ())):
+            h.update((fmu_src_dir / r).read_bytes())
+    except OSError:
+        return None
+    return h.hexdigest()
 
 #: Modes of the native-host and kernels steps: try and warn on failure, fail the build, or leave it out.
 NATIVE_HOST_MODES = ("auto", "require", "off")
@@ -258,7 +271,7 @@ def native_host_step(
             "-ldl",
             "-lpthread",
         ]
-        proxy_sha256 = hashlib.sha256(source.read_bytes()).hexdigest()
+        proxy_sha256 = compiled_sha256(_FMU_SRC, NATIVE_PROXY_SOURCE)
         try:
             r = subprocess.run(cmd, capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
         except (OSError, subprocess.TimeoutExpired) as e:
@@ -296,7 +309,7 @@ def kernels_step() -> NativeHostResult:
         return NativeHostResult("skipped", "no C compiler found (set CC, or install cc, gcc or clang)")
     if not kernels.SOURCE.is_file():
         return NativeHostResult("skipped", f"missing {kernels.SOURCE} (fmu_src/mpc/native/*.c must be installed)")
-    kernels_sha256 = hashlib.sha256(kernels.SOURCE.read_bytes()).hexdigest()
+    kernels_sha256 = compiled_sha256(_FMU_SRC, KERNELS_SOURCE)
     with tempfile.TemporaryDirectory(prefix="uav_fmu_kernels_") as tmp:
         out = kernels.fmu_library(Path(tmp))
         try:

@@ -237,13 +237,6 @@ def read_build_info(fmu_path: Path) -> dict | None:
         return None
 
 
-def _file_sha256(path: Path) -> str | None:
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError:
-        return None
-
-
 def fmu_is_stale(fmu_path: Path, roots: Sequence[Path] | None = None) -> bool:
     """Whether an FMU must be rebuilt: missing, without build info, built from other sources than
     the ones it ships now, with a binary compiled from another C source, or built without a C
@@ -282,7 +275,7 @@ def fmu_is_stale(fmu_path: Path, roots: Sequence[Path] | None = None) -> bool:
     steps = {k: info.get(k) or {} for k in native_steps.COMPILED_SOURCES}
     for key, rel in native_steps.COMPILED_SOURCES.items():
         compiled = steps[key].get("status") in ("proxy", "compiled")
-        if compiled and steps[key].get("source_sha256") != _file_sha256(src / rel):
+        if compiled and steps[key].get("source_sha256") != native_steps.compiled_sha256(src, rel):
             return True
     no_compiler = any(st.get("status") == "skipped" and st.get("reason", "").startswith("no C compiler")
                       for st in steps.values())  # fmt: skip

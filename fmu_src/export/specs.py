@@ -74,7 +74,7 @@ def _controller_initial_dependencies() -> dict[str, list[str]]:
     return {v.name: params for v in by_causality(CONTROLLER_VARIABLES, "output")}
 
 
-_COMMON_FLAGS = {
+COMMON_FLAGS = {
     "needsExecutionTool": True,  # a Python interpreter with numpy, scipy and osqp
     "canHandleVariableCommunicationStepSize": True,
     "canInterpolateInputs": False,
@@ -97,7 +97,7 @@ SPECS: dict[str, FmuSpec] = {
         # The default network weights (fmu_src.mpc.nn.DEFAULT_WEIGHTS). Not the kernels' C source:
         # the FMU loads the library the kernels step compiled into binaries/ and never compiles.
         data=("fmu_src/mpc/weights/*.npz",),
-        capabilities=dict(_COMMON_FLAGS),
+        capabilities=dict(COMMON_FLAGS),
         initial_dependencies=_controller_initial_dependencies(),
         # The generated ones (OSQP's solver, the QP layout, the constants, the network, the
         # kernels' source) come from fmu_src.export.native_build.controller_generated_files.
@@ -129,7 +129,7 @@ SPECS: dict[str, FmuSpec] = {
         table=PLANT_VARIABLES,
         description="6-DoF rigid-body UAV plant in NED/FRD with quadratic drag (RK4, quaternion state); "
         "inputs F_b, M_b; outputs the 12 states and the airspeed",
-        capabilities=dict(_COMMON_FLAGS),
+        capabilities=dict(COMMON_FLAGS),
         initial_dependencies=_plant_initial_dependencies(),
         native_sources=(
             "uav_plant_model.c",

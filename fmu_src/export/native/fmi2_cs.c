@@ -30,6 +30,7 @@
 #include <string.h>
 
 #include "fmi2_model.h"
+#include "pyrepr.h"
 #include "fmu_guid.h" /* MODEL_GUID */
 
 #if defined(_WIN32)
@@ -40,89 +41,10 @@
 #define EXPORT
 #endif
 
-/* --- FMI 2.0 types (fmi2TypesPlatform.h, fmi2FunctionTypes.h) ------------------------------ */
-
-typedef void *fmi2Component;
-typedef void *fmi2ComponentEnvironment;
-typedef void *fmi2FMUstate;
-typedef unsigned int fmi2ValueReference;
-typedef double fmi2Real;
-typedef int fmi2Integer;
-typedef int fmi2Boolean;
-typedef char fmi2Char;
-typedef const fmi2Char *fmi2String;
-typedef char fmi2Byte;
-#define fmi2True 1
-#define fmi2False 0
-
-typedef enum { fmi2OK, fmi2Warning, fmi2Discard, fmi2Error, fmi2Fatal, fmi2Pending } fmi2Status;
-typedef enum { fmi2ModelExchange, fmi2CoSimulation } fmi2Type;
-typedef enum { fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated } fmi2StatusKind;
-
-typedef void (*fmi2CallbackLogger)(fmi2ComponentEnvironment, fmi2String, fmi2Status, fmi2String, fmi2String, ...);
-typedef void *(*fmi2CallbackAllocateMemory)(size_t, size_t);
-typedef void (*fmi2CallbackFreeMemory)(void *);
-typedef void (*fmi2StepFinished)(fmi2ComponentEnvironment, fmi2Status);
-
-typedef struct {
-    const fmi2CallbackLogger logger;
-    const fmi2CallbackAllocateMemory allocateMemory;
-    const fmi2CallbackFreeMemory freeMemory;
-    const fmi2StepFinished stepFinished;
-    const fmi2ComponentEnvironment componentEnvironment;
-} fmi2CallbackFunctions;
+#include "fmi2_types.h"
 
 typedef const fmi2ValueReference VR;
 
-/* --- Python's float repr, for messages that read as the pythonfmu FMUs' --------------------- */
-
-const char *model_repr(double x, char *buf)
-{
-    if (isnan(x)) return strcpy(buf, "nan");
-    if (isinf(x)) return strcpy(buf, x > 0 ? "inf" : "-inf");
-    char e[40];
-    int p = 1;
-    for (; p < 17; ++p) { /* the shortest digits that read back as x */
-        snprintf(e, sizeof e, "%.*e", p - 1, x);
-        if (strtod(e, NULL) == x) break;
-    }
-    snprintf(e, sizeof e, "%.*e", p - 1, x);
-    char digits[24];
-    int nd = 0, neg = e[0] == '-';
-    const char *s = e + neg;
-    for (; *s != 'e'; ++s)
-        if (*s >= '0' && *s <= '9') digits[nd++] = *s;
-    digits[nd] = '\0';
-    int exp10 = atoi(s + 1);
-    while (nd > 1 && digits[nd - 1] == '0') digits[--nd] = '\0';
-    char *o = buf;
-    if (neg) *o++ = '-';
-    if (exp10 < -4 || exp10 >= 16) { /* Python's repr switches to exponent notation here */
-        *o++ = digits[0];
-        if (nd > 1) {
-            *o++ = '.';
-            memcpy(o, digits + 1, (size_t)nd - 1);
-            o += nd - 1;
-        }
-        sprintf(o, "e%c%02d", exp10 < 0 ? '-' : '+', exp10 < 0 ? -exp10 : exp10);
-    } else if (exp10 < 0) {
-        o += sprintf(o, "0.");
-        for (int k = -1; k > exp10; --k) *o++ = '0';
-        memcpy(o, digits, (size_t)nd);
-        o[nd] = '\0';
-    } else {
-        for (int k = 0; k <= exp10; ++k) *o++ = k < nd ? digits[k] : '0';
-        *o++ = '.';
-        if (nd > exp10 + 1) {
-            memcpy(o, digits + exp10 + 1, (size_t)(nd - exp10 - 1));
-            o += nd - exp10 - 1;
-        } else {
-            *o++ = '0';
-        }
-        *o = '\0';
-    }
-    return buf;
-}
 
 /* --- the instance ------------------------------------------------------------------------- */
 
@@ -323,7 +245,7 @@ static void shown(const ModelVariable *var, double value, char *buf, size_t size
         snprintf(buf, size, "%s = %d", var->name, (int)value);
     } else {
         int unit = var->unit[0] != '\0' && strcmp(var->unit, "1") != 0;
-        snprintf(buf, size, "%s = %s%s%s", var->name, model_repr(value, r), unit ? " " : "", unit ? var->unit : "");
+        snprintf(buf, size, "%s = %s%s%s", var->name, py_float_repr(value, r), unit ? " " : "", unit ? var->unit : "");
     }
 }
 
@@ -486,12 +408,12 @@ EXPORT fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefi
     char a[32], b[32];
     if (!isfinite(startTime)) {
         say(self, fmi2Error, "%s: fmi2SetupExperiment: startTime = %s s must be finite; nothing was done", self->name,
-            model_repr(startTime, a));
+            py_float_repr(startTime, a));
         return fmi2Error;
     }
     if (stopTimeDefined && !(stopTime >= startTime)) {
         say(self, fmi2Error, "%s: fmi2SetupExperiment: stopTime = %s s is before startTime = %s s; nothing was done",
-            self->name, model_repr(stopTime, a), model_repr(startTime, b));
+            self->name, py_float_repr(stopTime, a), py_float_repr(startTime, b));
         return fmi2Error;
     }
     self->t_start = self->t_next = self->last_time = startTime;
@@ -675,7 +597,7 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     char a[32], b[32], d[32];
     if (!(isfinite(h) && h >= 0.0)) {
         say(self, fmi2Error, "%s: do_step at t = %s s: step size %s s must be finite and >= 0", self->name,
-            model_repr(t, a), model_repr(h, b));
+            py_float_repr(t, a), py_float_repr(h, b));
         self->phase = PHASE_ERROR;
         return fmi2Error;
     }
@@ -685,7 +607,7 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
             "%s: fmi2DoStep(currentCommunicationPoint = %s s, h = %s s) refused: the communication point must be "
             "where the previous step ended, t = %s s (or the start time after initialisation; a restored FMU state "
             "brings its own time); %s",
-            self->name, model_repr(t, a), model_repr(h, b), model_repr(self->t_next, d),
+            self->name, py_float_repr(t, a), py_float_repr(h, b), py_float_repr(self->t_next, d),
             t < self->t_next ? "it goes back in time" : "it skips ahead");
         self->phase = PHASE_ERROR;
         return fmi2Error;

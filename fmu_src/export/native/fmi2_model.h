@@ -55,9 +55,9 @@ void model_log(const ModelLog *log, int status, const char *fmt, ...)
 #endif
     ;
 
-/* Python's repr() of a float ("0.1", "1e-05", "75.0", "nan"), so that messages read as the
- * pythonfmu FMUs' do. `buf` needs 32 bytes. */
-const char *model_repr(double x, char *buf);
+/* Messages give floats as Python's repr() does (pyrepr.h), so that they read as the pythonfmu
+ * FMUs' do. */
+#include "pyrepr.h"
 
 /* --- what each model implements -------------------------------------------------------------
  * Model is the model's own struct (declared in its header, which fmu_model.h names), plain

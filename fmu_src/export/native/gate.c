@@ -5,7 +5,7 @@
 #include <stdio.h>
 #include <string.h>
 
-#include "wind.h" /* stage_float_repr */
+#include "pyrepr.h"
 
 #define PI 3.141592653589793
 
@@ -51,7 +51,7 @@ int measurement_problem(const double x[GATE_N_X], char *msg, size_t msg_size)
         if (x[i] < gate_state_min[i] || x[i] > gate_state_max[i]) {
             if (msg_size)
                 snprintf(msg, msg_size, "out-of-envelope input %s = %s %s (allowed [%g, %g])", gate_state_names[i],
-                         stage_float_repr(x[i], r), gate_state_units[i], gate_state_min[i], gate_state_max[i]);
+                         py_float_repr(x[i], r), gate_state_units[i], gate_state_min[i], gate_state_max[i]);
             return 1;
         }
     }
@@ -61,7 +61,7 @@ int measurement_problem(const double x[GATE_N_X], char *msg, size_t msg_size)
             snprintf(msg, msg_size,
                      "out-of-envelope input theta = %s rad: the Euler kinematics are singular there "
                      "(|cos(theta)| must be at least %s)",
-                     stage_float_repr(x[7], r), stage_float_repr(GATE_COS_THETA_MIN, c));
+                     py_float_repr(x[7], r), py_float_repr(GATE_COS_THETA_MIN, c));
         return 1;
     }
     return 0;

@@ -45,8 +45,7 @@ static void add_message(CtrlResult *out, const char *text)
 
 static const char *status_description(int status) { return status_descriptions[status - STATUS_MIN]; }
 
-/* Python's repr of a float (fmi2_cs.c). */
-const char *model_repr(double x, char *buf);
+#include "pyrepr.h"
 
 /* --- the grid (grid.py) ------------------------------------------------------------------------ */
 
@@ -285,7 +284,7 @@ static int trim_input(MpcController *c, double speed, double *u, char *why, size
         }
         if (nn_solve6(Ju, a, step) != 0) {
             snprintf(why, why_size, "the neural network's trim: its input Jacobian at %s m/s is singular",
-                     model_repr(speed, (char[32]){0}));
+                     py_float_repr(speed, (char[32]){0}));
             return -1;
         }
         for (int k = 0; k < 6; ++k) u[k] = u[k] - step[k];
@@ -403,10 +402,10 @@ static void observe(const MpcController *c, const double *raw, const double p0[3
         if (active && (!known || bad_col >= 0)) {
             if (!known)
                 snprintf(msg, sizeof msg, "obstacle slot %d ignored: unknown kind np.float64(%s) (allowed %d or %d)", i,
-                         model_repr(kind, a), KIND_SPHERE, KIND_CYLINDER);
+                         py_float_repr(kind, a), KIND_SPHERE, KIND_CYLINDER);
             else
                 snprintf(msg, sizeof msg, "obstacle slot %d ignored: obs%d_%s = np.float64(%s) outside [%g, %g]", i, i,
-                         slot_real_columns[bad_col], model_repr(row[2 + bad_col], a), slot_column_min[bad_col],
+                         slot_real_columns[bad_col], py_float_repr(row[2 + bad_col], a), slot_column_min[bad_col],
                          slot_column_max[bad_col]);
             add_message(out, msg);
             continue;
@@ -841,7 +840,7 @@ static int flag_problem(double v, const char *name, char *why, size_t size)
 {
     if (v == 0.0 || v == 1.0) return 0;
     char a[32];
-    snprintf(why, size, "controller state: %s = %s: must be 0 or 1", name, model_repr(v, a));
+    snprintf(why, size, "controller state: %s = %s: must be 0 or 1", name, py_float_repr(v, a));
     return 1;
 }
 
@@ -860,19 +859,19 @@ int ctrl_set_state(MpcController *c, const double *s, char *why, size_t why_size
         return -1;
     double age = s[CS_PLAN_AGE];
     if (!(age >= 0.0 && age < N && age == floor(age))) {
-        snprintf(why, why_size, "controller state: plan_age = %s: must be an integer in [0, %d]", model_repr(age, a),
+        snprintf(why, why_size, "controller state: plan_age = %s: must be an integer in [0, %d]", py_float_repr(age, a),
                  N - 1);
         return -1;
     }
     for (int k = 0; k < 6; ++k)
         if (!(fabs(s[CS_D_HAT + k]) <= 0.5 * c->u_scale[k])) {
             snprintf(why, why_size, "controller state: d_hat[%d] = %s: beyond half the input range %s", k,
-                     model_repr(s[CS_D_HAT + k], a), model_repr(0.5 * c->u_scale[k], (char[32]){0}));
+                     py_float_repr(s[CS_D_HAT + k], a), py_float_repr(0.5 * c->u_scale[k], (char[32]){0}));
             return -1;
         }
     for (int k = 0; k < 3; ++k)
         if (!(s[CS_QP_RHO + k] > 0.0)) {
-            snprintf(why, why_size, "controller state: the solver's step size %s must be > 0", model_repr(s[CS_QP_RHO + k], a));
+            snprintf(why, why_size, "controller state: the solver's step size %s must be > 0", py_float_repr(s[CS_QP_RHO + k], a));
             return -1;
         }
     MeasurementGate gate = c->gate;

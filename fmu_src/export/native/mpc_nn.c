@@ -9,7 +9,7 @@
 #include "mpc_nn.h"
 #include "nn_weights.h"
 
-const char *model_repr(double x, char *buf);
+#include "pyrepr.h"
 
 void nn_load(NnModel *nn) { nn->kind = NN_WEIGHTS_KIND; }
 
@@ -37,7 +37,7 @@ int nn_checked(const NnModel *nn, int model, const Airframe *af, char *why, size
             snprintf(why, why_size,
                      "%s = %s: the neural-network weights were trained for %s = %s; retrain them for this airframe "
                      "(uavmpc train) or use prediction_model = 0",
-                     names[k], model_repr(ours[k], b), names[k], model_repr(nn_trained_for[k], a));
+                     names[k], py_float_repr(ours[k], b), names[k], py_float_repr(nn_trained_for[k], a));
             return -1;
         }
     return 0;

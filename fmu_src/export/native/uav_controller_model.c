@@ -31,7 +31,7 @@ static int config_of(const ModelValues *v, double speed, CtrlConfig *c, char *wh
     for (int k = 0; k < 9; ++k)
         if (pos_vals[k] <= 0.0) {
             snprintf(why, size, "airframe parameters: AirframeParams.%s = %s: must be > 0", pos_names[k],
-                     model_repr(pos_vals[k], a));
+                     py_float_repr(pos_vals[k], a));
             return -1;
         }
     const char *nn_names[4] = {"rho", "CdA_x", "CdA_y", "CdA_z"};
@@ -39,12 +39,12 @@ static int config_of(const ModelValues *v, double speed, CtrlConfig *c, char *wh
     for (int k = 0; k < 4; ++k)
         if (nn_vals[k] < 0.0) {
             snprintf(why, size, "airframe parameters: AirframeParams.%s = %s: must be >= 0", nn_names[k],
-                     model_repr(nn_vals[k], a));
+                     py_float_repr(nn_vals[k], a));
             return -1;
         }
     if (!(r[R_F_x_min] < r[R_F_x_max])) {
         snprintf(why, size, "airframe parameters: AirframeParams: F_x_min = %s must be < F_x_max = %s",
-                 model_repr(r[R_F_x_min], a), model_repr(r[R_F_x_max], b));
+                 py_float_repr(r[R_F_x_min], a), py_float_repr(r[R_F_x_max], b));
         return -1;
     }
     double weight = -af->mass * af->g;
@@ -52,7 +52,7 @@ static int config_of(const ModelValues *v, double speed, CtrlConfig *c, char *wh
         snprintf(why, size,
                  "airframe parameters: AirframeParams: F_z range [%s, %s] N must contain the weight balance -m g = "
                  "%.1f N",
-                 model_repr(r[R_F_z_min], a), model_repr(r[R_F_z_max], b), weight);
+                 py_float_repr(r[R_F_z_min], a), py_float_repr(r[R_F_z_max], b), weight);
         return -1;
     }
     double lo[6] = {r[R_F_x_min], -r[R_F_y_max], r[R_F_z_min], -r[R_M_x_max], -r[R_M_y_max], -r[R_M_z_max]};
@@ -74,12 +74,12 @@ static int config_of(const ModelValues *v, double speed, CtrlConfig *c, char *wh
             snprintf(why, size,
                      "wp%02d_n_x/wp%02d_n_y: waypoint %d is [%s, %s] m, less than 1 m horizontally from waypoint %d; "
                      "consecutive waypoints must differ",
-                     j, j, j, model_repr(c->wp[j][0], a), model_repr(c->wp[j][1], b), j - 1);
+                     j, j, j, py_float_repr(c->wp[j][0], a), py_float_repr(c->wp[j][1], b), j - 1);
             return -1;
         }
     if (!(r[R_speed_min] < speed && speed < r[R_speed_max])) {
         snprintf(why, size, "speed_cmd = %s m/s must lie strictly between speed_min = %s and speed_max = %s m/s",
-                 model_repr(speed, a), model_repr(r[R_speed_min], b), model_repr(r[R_speed_max], d));
+                 py_float_repr(speed, a), py_float_repr(r[R_speed_min], b), py_float_repr(r[R_speed_max], d));
         return -1;
     }
     EnvelopeLimits *L = &c->limits;
@@ -93,8 +93,8 @@ static int config_of(const ModelValues *v, double speed, CtrlConfig *c, char *wh
                  "speed_min = %s m/s is below stall_margin x the stall speed at the bank limit, stall_margin * "
                  "stall_speed / sqrt(cos bank_max) = %s * %s / sqrt(cos %s) = %.2f m/s: raise speed_min, or lower "
                  "bank_max, stall_margin or stall_speed",
-                 model_repr(L->speed_min, a), model_repr(L->stall_margin, b), model_repr(L->stall_speed, d),
-                 model_repr(L->bank_max, e), floor_speed);
+                 py_float_repr(L->speed_min, a), py_float_repr(L->stall_margin, b), py_float_repr(L->stall_speed, d),
+                 py_float_repr(L->bank_max, e), floor_speed);
         return -1;
     }
     c->Ts = r[R_sample_period], c->lookahead = r[R_lookahead];
@@ -168,14 +168,14 @@ static int apply_tunables(Model *m, ModelValues *v, const ModelLog *log)
     CtrlConfig cfg;
     if (config_of(v, speed, &cfg, why, sizeof why) != 0) {
         model_log(log, MODEL_WARNING, "rejected new value(s) of ['speed_cmd']: %s; keeping speed_cmd = %s", why,
-                  model_repr(m->applied_speed_cmd, a));
+                  py_float_repr(m->applied_speed_cmd, a));
         v->r[R_speed_cmd] = m->applied_speed_cmd;
         return MODEL_OK;
     }
     double state[CS_LEN];
     ctrl_get_state(&m->ctrl, state);
     if (build(m, v, speed, why, sizeof why) != 0 || ctrl_set_state(&m->ctrl, state, why, sizeof why) != 0) {
-        model_log(log, MODEL_ERROR, "speed_cmd = %s: rebuilding the controller failed: %s", model_repr(speed, a), why);
+        model_log(log, MODEL_ERROR, "speed_cmd = %s: rebuilding the controller failed: %s", py_float_repr(speed, a), why);
         return MODEL_ERROR;
     }
     return MODEL_OK;

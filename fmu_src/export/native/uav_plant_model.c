@@ -32,7 +32,7 @@ static int build(Model *m, const ModelValues *v, char *why, size_t size)
     /* plant/params.py AirframeParams.__post_init__: what the table's ranges leave open */
     if (!(r[R_F_x_min] < r[R_F_x_max])) {
         snprintf(why, size, "invalid airframe parameters: AirframeParams: F_x_min = %s must be < F_x_max = %s",
-                 model_repr(r[R_F_x_min], a), model_repr(r[R_F_x_max], b));
+                 py_float_repr(r[R_F_x_min], a), py_float_repr(r[R_F_x_max], b));
         return MODEL_ERROR;
     }
     double weight = -af->mass * af->g;
@@ -40,7 +40,7 @@ static int build(Model *m, const ModelValues *v, char *why, size_t size)
         snprintf(why, size,
                  "invalid airframe parameters: AirframeParams: F_z range [%s, %s] N must contain the weight balance "
                  "-m g = %.1f N",
-                 model_repr(r[R_F_z_min], a), model_repr(r[R_F_z_max], b), weight);
+                 py_float_repr(r[R_F_z_min], a), py_float_repr(r[R_F_z_max], b), weight);
         return MODEL_ERROR;
     }
     double lo[6] = {r[R_F_x_min], -r[R_F_y_max], r[R_F_z_min], -r[R_M_x_max], -r[R_M_y_max], -r[R_M_z_max]};
@@ -68,7 +68,7 @@ static int build(Model *m, const ModelValues *v, char *why, size_t size)
             snprintf(why, size,
                      "invalid turbulence parameters: turbulence needs an airspeed of at least %g m/s (its time scale "
                      "is L / V); the initial airspeed is %s m/s",
-                     TURB_MIN_AIRSPEED, model_repr(airspeed, a));
+                     TURB_MIN_AIRSPEED, py_float_repr(airspeed, a));
             return MODEL_ERROR;
         }
         DrydenScales sc = dryden_scales(level, -x0[2]);
@@ -123,7 +123,7 @@ static void finite_inputs(Model *m, const ModelValues *v, double t, const ModelL
             if (!(fresh & (1u << i))) continue;
             size_t nd = strlen(detail), nh = strlen(held);
             snprintf(detail + nd, sizeof detail - nd, "%s%s = %s", nd ? ", " : "", input_names[i],
-                     model_repr(v->r[input_r[i]], num));
+                     py_float_repr(v->r[input_r[i]], num));
             snprintf(held + nh, sizeof held - nh, "%s%s = %g", nh ? ", " : "", input_names[i], m->u_held[i]);
         }
         model_log(log, MODEL_WARNING, "t = %.6g s: non-finite input %s; holding the last finite value (%s)", t, detail,

@@ -25,9 +25,4 @@ void body_wind(const double *euler, int k, const double wind_n[3], double *out);
  * = [...] m/s is beyond +-150 m/s"), or 0 (msg ""). */
 int wind_problem(const double *wind_n, int n, char *msg, size_t msg_size);
 
-/* Python's repr() of a float ("0.1", "1e-05", "75.0", "nan") into buf (32 bytes), so that the
- * messages read as the Python's; the same as fmi2_cs.c model_repr, which a stage cannot call
- * since it lives in the FMI wrapper. Returns buf. */
-const char *stage_float_repr(double x, char *buf);
-
 #endif
