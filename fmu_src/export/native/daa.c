@@ -14,6 +14,7 @@
 
 #include "daa.h"
 #include "guidance.h"
+#include "pyrepr.h"
 #include "wind.h"
 
 #define PI 3.141592653589793
@@ -974,7 +975,7 @@ static void list_repr(const double *v, int n_rows, int nested, char *buf, size_t
     int rows = nested ? n_rows : 1;
     for (int i = 0; i < rows; ++i) {
         PUT("%s[", i ? ", " : "");
-        for (int e = 0; e < 3; ++e) PUT("%s%s", e ? ", " : "", stage_float_repr(v[3 * i + e], r));
+        for (int e = 0; e < 3; ++e) PUT("%s%s", e ? ", " : "", py_float_repr(v[3 * i + e], r));
         PUT("]");
     }
     if (nested) PUT("]");
@@ -1089,7 +1090,7 @@ static int integer_problem(double v, const char *name, int lo, int hi, char *why
     if (v >= lo && v <= hi && v == floor(v)) return 0;
     char a[40];
     snprintf(why, size, "controller state: detect and avoid %s = %s: allowed the integers %d .. %d", name,
-             stage_float_repr(v, a), lo, hi);
+             py_float_repr(v, a), lo, hi);
     return 1;
 }
 
@@ -1101,7 +1102,7 @@ int daa_set_state(DaaStage *s, const double st[DAA_STATE_LEN], char *why, size_t
     for (int k = 0; k < DAA_STATE_LEN; ++k)
         if (!isfinite(st[k])) {
             snprintf(why, why_size, "controller state: detect and avoid %s = %s: must be finite", names[k],
-                     stage_float_repr(st[k], a));
+                     py_float_repr(st[k], a));
             return -1;
         }
     if (integer_problem(st[DAA_S_ACTIVE], "active", 0, 1, why, why_size) ||
