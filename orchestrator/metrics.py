@@ -379,13 +379,20 @@ _A_GIVES_WAY = (enc.EncounterClass.CONVERGING_RIGHT, enc.EncounterClass.OVERTAKI
 
 
 def _rule(
-    seen_a: enc.EncounterClass, a: _Track, b: _Track, k: int, gave_way: list[str], avoids: tuple[bool, bool]
+    seen_a: enc.EncounterClass,
+    a: _Track,
+    b: _Track,
+    k: int,
+    gave_way: list[str],
+    avoids: tuple[bool, bool],
+    dev: dict[str, float],
 ) -> dict:
     """The rules of the air (14 CFR 91.113, SERA.3210) for one pair in conflict, judged at row ``k``.
 
     ``seen_a`` is the class ``a`` saw at detection; ``gave_way`` the names that deviated (see
-    :func:`encounter_metrics`); ``avoids``: whether ``a`` and ``b`` avoid (an intruder never gives
-    way, nor an aircraft declared ``avoid = false``). Head-on: the two pass left of each other
+    :func:`encounter_metrics`), ``dev`` their deviations from their mission courses (m); ``avoids``:
+    whether ``a`` and ``b`` avoid (an intruder never gives way, nor an aircraft declared
+    ``avoid = false``). Head-on: the two pass left of each other
     (both turned right). Converging: the aircraft that has the other on its right passes behind
     it; overtaking: the overtaker passes right of the other. The give-way aircraft is judged where
     it passed only when it avoids (an intruder that holds its course gives the stand-on aircraft
@@ -425,12 +432,16 @@ def _rule(
         return {**out, "rule_followed": True, "rule": f"{what}: {g.name} (no avoidance) did not give way"}
     where = _passed(seen_g, g, s_, k)
     ok = where == wanted
-    moved = s_.name in gave_way and g.name in gave_way
+    # The stand-on aircraft left its course by GIVE_WAY_DEVIATION or more while the other gave way (the
+    # share test of ``gave_way`` would excuse a smaller manoeuvre of its own beside a large give-way).
+    moved = g.name in gave_way and dev[s_.name] >= GIVE_WAY_DEVIATION
     return {
         **out,
         "rule_followed": ok,
         "stand_on_moved": moved,
-        "rule": f"{what}: {g.name} gave way and passed {where} {s_.name}" + ("" if ok else f" (must pass {wanted})"),
+        "rule": f"{what}: {g.name} gave way and passed {where} {s_.name}"
+        + ("" if ok else f" (must pass {wanted})")
+        + (f"; {s_.name} (stand-on) left its course by {dev[s_.name]:.0f} m too" if moved else ""),
     }
 
 
@@ -482,7 +493,7 @@ def _moving_pair(
             "gave_way": gave_way,
             "passer": x.name,
             "passed": _passed(seen_x, x, y, k_h),
-            **_rule(seen_a, a, b, k_h, gave_way, avoids),
+            **_rule(seen_a, a, b, k_h, gave_way, avoids, dev),
         }
     )
     return out
