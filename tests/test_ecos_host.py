@@ -9,6 +9,8 @@ Two ways, both tested: in the Python process that drives Ecos (``add_model(name,
 FMUs then run in its interpreter and the native-host proxy only forwards), and with each FMU in its own
 ``proxyfmu`` process (``proxyfmu://localhost?file=PATH``), a C++ host without Python, where
 the native-host proxy starts the interpreter that built the FMU. Both give the same numbers.
+Both ways run both builds: the pythonfmu FMUs and the native ones (C, no Python anywhere),
+which give the same numbers too (within the 1e-6 m of the comparison below).
 
 Ecos's fixed-step algorithm is Jacobi: every instance steps on the values of the previous
 communication point, then all connections transfer. It matches ``orchestrator.master.run``
@@ -137,13 +139,22 @@ main(*sys.argv[1:])
 """
 
 
-@pytest.fixture(scope="module", params=["in_process", "proxyfmu"])
+@pytest.fixture(
+    scope="module",
+    params=[("in_process", "python"), ("proxyfmu", "python"), ("in_process", "native"), ("proxyfmu", "native")],
+    ids=["in_process-pythonfmu", "proxyfmu-pythonfmu", "in_process-native", "proxyfmu-native"],
+)
 def ecos_run(request, fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFactory) -> dict[str, np.ndarray]:
     """The closed loop in Ecos, recorded at every communication point (601 rows).
 
     ``in_process``: both FMUs in the Ecos process (Python); ``proxyfmu``: each FMU in its own
-    ``proxyfmu`` process (C++, no Python until the native-host proxy starts it).
+    ``proxyfmu`` process (C++, no Python until the native-host proxy starts it). The build is
+    the pythonfmu one or the native one (C, no Python at all; ``native_fmus``, skipped without a
+    C compiler).
     """
+    mode, build = request.param
+    if build == "native":
+        fmus = request.getfixturevalue("native_fmus")
     cv, pv = _variables(fmus["controller"]), _variables(fmus["plant"])
     states = [n for n, (c, _) in pv.items() if c == "output" and cv.get(n, ("",))[0] == "input"]
     commands = [n for n, (c, _) in cv.items() if c == "output" and pv.get(n, ("",))[0] == "input"]
@@ -155,7 +166,7 @@ def ecos_run(request, fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFa
     out = tmp / "ecos_run.npz"
     env = dict(os.environ)
     models = [str(fmus["controller"]), str(fmus["plant"])]
-    if request.param == "proxyfmu":
+    if mode == "proxyfmu":
         shipped = Path(ecospy.__file__).parent / "binaries" / "proxyfmu"
         shutil.copy(shipped, tmp / "proxyfmu")
         (tmp / "proxyfmu").chmod(0o755)  # the wheel ships it without the execute bit
@@ -177,6 +188,7 @@ def ecos_run(request, fmus: dict[str, Path], tmp_path_factory: pytest.TempPathFa
         "wp_index": a[:, 6].astype(int),
         "input_minus_output": seen,
         "wall": wall,
+        "build": build,
     }
 
 

@@ -586,15 +586,17 @@ for reals, ints in (({"F_x_min": 900.0}, {}), ({"F_z_max": -2000.0}, {}), ({"v_b
         assert f"LOG 3 {prefix}{e.value}" in r.stdout, (str(e.value), r.stdout)
 
 
-def test_fmutool_check_is_clean(native_fmu: Path) -> None:
-    """fmu-manipulation-toolbox's conformity and semantic checks of the native FMU."""
+@pytest.mark.parametrize("key", ["plant", "controller"])
+def test_fmutool_check_is_clean(native_fmus: dict[str, Path], key: str) -> None:
+    """fmu-manipulation-toolbox's conformity and semantic checks of both native FMUs."""
     import shutil
 
     beside = Path(sys.executable).with_name("fmutool")  # the test extra installs it beside python
     exe = str(beside) if beside.exists() else shutil.which("fmutool")
     if exe is None:
         pytest.skip("fmutool (fmu-manipulation-toolbox, a test extra) is not installed")
-    out = subprocess.run([exe, "-input", str(native_fmu), "-check"], capture_output=True, text=True, timeout=120)
+    fmu = native_fmus[key]
+    out = subprocess.run([exe, "-input", str(fmu), "-check"], capture_output=True, text=True, timeout=120)
     text = out.stdout + out.stderr
     assert out.returncode == 0, text
     assert "compliant with FMI-2.0" in text and "No semantic error" in text, text

@@ -25,8 +25,6 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
-from fmu_src.export import find_c_compiler
-from fmu_src.export.native_build import build_native_fmus
 from fmu_src.fmi.config import controller_config
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES, by_causality
 from fmu_src.mpc.nn import load_default
@@ -64,10 +62,9 @@ TYPES = {v.name: v.type for v in CONTROLLER_VARIABLES}
 
 
 @pytest.fixture(scope="module")
-def native(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    if find_c_compiler() is None:
-        pytest.skip("no C compiler (cc, gcc or clang on PATH, or $CC)")
-    return build_native_fmus(tmp_path_factory.mktemp("native_fmus"), ("controller", "plant"))
+def native(native_fmus: dict[str, Path]) -> dict[str, Path]:
+    """The session's native FMUs (tests/conftest.py)."""
+    return native_fmus
 
 
 def _shortened(name: str, stop: float):

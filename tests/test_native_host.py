@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
+import shlex
+import shutil
 import subprocess
 import sys
 import warnings
@@ -686,3 +689,57 @@ def test_controller_build_without_a_c_compiler_leaves_the_kernels_out_with_a_war
         build.build_fmus(tmp_path, which=("controller",), kernels="maybe")
     assert build.main(["--out", str(tmp_path / "cli"), "--only", "controller", "--kernels", "off"]) == 0
     assert build.read_build_info(tmp_path / "cli" / fmu.name)["kernels"]["reason"] == "disabled (kernels='off')"
+
+
+def _python_installation_dirs() -> list[str]:
+    """The folders of this interpreter's installation and virtual environment (to hide)."""
+    import sysconfig
+
+    dirs = {sys.prefix}
+    if sys.base_prefix in ("/", "/usr", "/usr/local"):  # a system Python: its library folder, not all of /usr
+        dirs.add(sysconfig.get_paths()["stdlib"])
+    else:
+        dirs.add(sys.base_prefix)
+    return sorted(dirs)
+
+
+def test_native_fmus_run_in_a_c_host_with_python_hidden(
+    native_fmus: dict[str, Path], host: Path, tmp_path: Path
+) -> None:
+    """The native FMUs, copied to a fresh folder, step in the C host (empty environment) inside a mount
+    namespace where this interpreter's installation and its virtual environment are empty tmpfs mounts
+    (``unshare -m``): the same outputs as outside it. Skipped where the machine does not allow the namespace."""
+    if shutil.which("unshare") is None or shutil.which("mount") is None:
+        pytest.skip("no unshare or mount on this machine")
+    probe = subprocess.run(["unshare", "-m", "true"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"unshare -m is not permitted here: {probe.stderr.strip()}")
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    copies = {k: Path(shutil.copy(native_fmus[k], fresh / native_fmus[k].name)) for k in ("controller", "plant")}
+    c_args, cvr, _ = _fmu_args(copies["controller"], fresh / "ctrl")
+    p_args, pvr, _ = _fmu_args(copies["plant"], fresh / "plant")
+    c_args += [f"r{cvr['v_b_x']}=75", f"r{cvr['p_n_z']}=-1000", f"i{cvr['status']}"]
+    c_args += [f"y{cvr[n]}" for n in INPUT_NAMES]
+    p_args += [f"r{pvr['v_b_x_0']}=75", f"r{pvr['p_n_z_0']}=-1000", f"y{pvr['p_n_x']}", f"y{pvr['airspeed']}"]
+    args = [str(host), str(STEPS), str(DT), *c_args, *p_args]
+    outside = _run(host, c_args + p_args, fresh)
+    hidden = _python_installation_dirs()
+    mounts = " && ".join(f"mount -t tmpfs none {shlex.quote(d)}" for d in hidden)
+    # Inside, this interpreter and its standard library (os.py) must be gone.
+    gone = " && ".join(f"[ ! -e {shlex.quote(p)} ]" for p in (sys.executable, os.__file__))
+    script = f"{mounts} && {gone} && exec env -i {' '.join(shlex.quote(a) for a in args)}"
+    r = subprocess.run(
+        ["unshare", "-m", "/bin/sh", "-c", script], cwd=fresh, capture_output=True, text=True, timeout=180
+    )
+    report = f"exit {r.returncode}\n--- stdout\n{r.stdout}\n--- stderr\n{r.stderr}"
+    assert r.returncode == 0, report
+    assert f"STEPPED {STEPS}" in r.stdout and r.stdout.rstrip().endswith("DONE"), report
+    inside = {}
+    for line in r.stdout.splitlines():
+        if line.startswith("OUT "):
+            _, i, kind, vr, value = line.split()
+            inside[(int(i), kind, int(vr))] = float(value)
+    assert inside == outside  # bit for bit: nothing of Python was used
+    assert inside[(0, "i", cvr["status"])] in (0, 1)
+    assert 100.0 < inside[(1, "y", pvr["p_n_x"])] and 40.0 < inside[(1, "y", pvr["airspeed"])] <= 75.0 + 1e-9

@@ -307,6 +307,24 @@ def test_libcosim_matches_master_jacobi_within_tolerance(runs, heading_deg):
     assert not over, f"beyond tolerance: {over}; all: {worst}"
 
 
+def test_libcosim_runs_the_native_build_through_the_ssp(native_fmus, fmus, tmp_path):
+    """The SSP exported with the native FMUs (C, no Python), run by libcosim from heading 90 deg (a turn onto
+    the leg at once): the same numbers as our master in Jacobi mode with the pythonfmu FMUs, within the
+    stated tolerances (the native controller equals the Python one within 1e-8, tests/test_native_controller.py)."""
+    _need_libcosim()
+    scn = _default()
+    scn.aircraft[0].heading = math.radians(90.0)
+    cosim = _run_ssp(scn, native_fmus, tmp_path / "native.ssp")
+    ref = _master(_jacobi(scn), fmus)
+    assert len(cosim.time) == len(ref.plant) == int(round(STOP / scn.simulation.step)) + 1
+    worst = {}
+    for comp, names in (("uav1_plant", PLANT_SIGNALS), ("uav1_controller", CONTROLLER_SIGNALS)):
+        for v in names:
+            worst[v] = _diff(v, cosim.signal(comp, v), ref.signal(v))
+    over = {v: d for v, d in worst.items() if not d <= TOLERANCE[v]}
+    assert not over, f"beyond tolerance: {over}; all: {worst}"
+
+
 def test_libcosim_is_jacobi_not_gauss_seidel(runs, fmus):
     # The tolerance tells the orderings apart in a turn: Gauss-Seidel has no step delay.
     scn, cosim, _ = runs(90.0)
