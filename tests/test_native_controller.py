@@ -36,8 +36,9 @@ from plant.state import INPUT_NAMES
 
 #: Replayed encounter scenarios and how long, s: B1 past the balloon (30 s), with the crossing intruder's
 #: avoidance under way; head_on well into its avoidance turn (the intruder is in the horizon from 6 s, the
-#: closest approach at 60 s). The default scenario's recorded run is replayed too.
-REPLAYS = {"b1": 40.0, "head_on": 45.0}
+#: closest approach at 60 s); crossing_right through its well-clear resolution, which passes behind the
+#: intruder from the right (from the first sample). The default scenario's recorded run is replayed too.
+REPLAYS = {"b1": 40.0, "head_on": 45.0, "crossing_right": 40.0}
 #: Commands agree within this, relative to max(1, |u|) (measured: about 1e-11).
 COMMAND_TOLERANCE = 1e-8
 #: The default scenario's closed loop is compared over its first 80 s (the first leg and the first 90-degree
@@ -201,10 +202,11 @@ STATUS = OUTPUTS.index("status")
 NOT_TIMING = [i for i, n in enumerate(OUTPUTS) if n not in ("qp_solve_time", "step_time")]
 
 
-@pytest.mark.parametrize("name", [*REPLAYS, "default"])
-def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict, name: str) -> None:
-    rec = recorded[name]
-    c = Native(native["controller"], rec["params"])
+def _replay(fmu: Path, rec: dict, name: str) -> float:
+    """Replay the recorded pythonfmu run ``rec`` through the native controller ``fmu``: the same status and every
+    output but the wall times within COMMAND_TOLERANCE at every sample; returns the largest relative command
+    difference."""
+    c = Native(fmu, rec["params"])
     worst = 0.0
     statuses = set()
     for t, h, inputs, py_out in rec["steps"]:
@@ -218,11 +220,46 @@ def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict
         statuses.add(int(out[STATUS]))
     c.free()
     print(f"{name}: {len(rec['steps'])} samples, largest relative command difference {worst:.3g}, statuses {statuses}")
+    return worst
+
+
+@pytest.mark.parametrize("name", [*REPLAYS, "default"])
+def test_commands_agree_sample_by_sample(native: dict[str, Path], recorded: dict, name: str) -> None:
+    rec = recorded[name]
+    worst = _replay(native["controller"], rec, name)
     assert worst <= COMMAND_TOLERANCE
     assert len(rec["steps"]) >= 0.99 * REPLAYS.get(name, DEFAULT_STOP) / 0.1
     if name in REPLAYS:  # an encounter was flown: a well-clear resolution, or the keep-out rows shaped the plans
         kind, keepout = OUTPUTS.index("daa_kind"), OUTPUTS.index("avoidance_active")
         assert any(py_out[kind] or py_out[keepout] for *_, py_out in rec["steps"])
+
+
+def test_the_controller_source_fmu_compiles_from_its_sources_and_flies_as_python(
+    native: dict[str, Path], recorded: dict, tmp_path: Path
+) -> None:
+    """Unzip only the native controller FMU, compile the C files its SourceFiles list with plain flags (C99, -O2,
+    libm) in place of its binary, zip it again and replay the recorded head-on: the Python controller's statuses
+    and outputs within COMMAND_TOLERANCE, as the shipped binary (what a host on another platform builds)."""
+    import xml.etree.ElementTree as ET
+
+    from fmu_src.mpc.kernels import find_c_compiler
+
+    cc = find_c_compiler()
+    fmu = native["controller"]
+    root = tmp_path / "unzipped"
+    with zipfile.ZipFile(fmu) as z:
+        z.extractall(root)
+    cosim = ET.fromstring((root / "modelDescription.xml").read_bytes()).find("CoSimulation")
+    listed = [f.get("name") for f in cosim.iter("File")]
+    assert listed and all((root / "sources" / f).is_file() for f in listed)
+    (binary,) = (root / "binaries").rglob("*.so")
+    binary.unlink()
+    cmd = [*cc, "-std=c99", "-O2", "-shared", "-fPIC", "-I.", "-o", str(binary), *listed, "-lm"]
+    r = subprocess.run(cmd, cwd=root / "sources", capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    rebuilt = Path(shutil.make_archive(str(tmp_path / "from_sources"), "zip", root))
+    rebuilt = rebuilt.rename(rebuilt.with_suffix(".fmu"))
+    assert _replay(rebuilt, recorded["head_on"], "head_on (from sources)") <= COMMAND_TOLERANCE
 
 
 def _positions(result) -> list[np.ndarray]:  # noqa: ANN001 - orchestrator.master.RunResult
