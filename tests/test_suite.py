@@ -40,3 +40,12 @@ def test_without_avoidance_the_scenario_is_a_conflict(fmus, name):
     m = run_metrics(run(scn, fmus["controller"], fmus["plant"], progress=False))
     assert any(p["loss_of_separation"] and p["nmac"] for p in m["pairs"] if p["avoiding"])
     assert suite_row(m, avoid=False)["pass"]
+
+
+def test_wind_variants_stretch_the_stop_time_by_the_headwind_ratio() -> None:
+    """75 m/s into 20 m/s of headwind is 55 m/s over the ground: 160 s of mission need 160 * 75 / 55 = 218.2 s."""
+    from orchestrator.commands.suite import headwind_stop_time
+
+    assert headwind_stop_time(160.0, [75.0, 80.0], 20.0) == 219.0
+    assert headwind_stop_time(160.0, [75.0], 0.0) == 160.0
+    assert headwind_stop_time(160.0, [20.0], 25.0) == 160.0  # no ground speed into the wind: left alone

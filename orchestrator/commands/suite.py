@@ -7,6 +7,7 @@ code is 0 when every scenario passes, 1 otherwise, 2 on bad input.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -38,7 +39,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--wind",
         type=float,
         metavar="SPEED",
-        help="fly every scenario in a steady wind of SPEED m/s (replacing the scenarios' own), once per --wind-from",
+        help="fly every scenario in a steady wind of SPEED m/s (replacing the scenarios' own), once per --wind-from; "
+        "the stop time grows by the ground-speed ratio of a headwind, so that the missions can finish",
     )
     su.add_argument(
         "--wind-from",
@@ -50,6 +52,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     su.add_argument("--out", type=Path, default=Path("results"), help="folder of the suite JSON (default: %(default)s)")
     su.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
+
+
+def headwind_stop_time(stop_time: float, speeds: list[float], wind_speed: float) -> float:
+    """The stop time (s) of a scenario flown in a steady wind of ``wind_speed`` m/s.
+
+    A headwind slows the missions down: the stop time grows by the worst ground-speed ratio (the
+    slowest of the aircraft's ``speeds``, m/s, straight into the wind), rounded up to whole seconds,
+    so that they can finish. Unchanged without wind, or when the wind is as fast as an aircraft.
+    """
+    v = min(speeds)
+    if not 0.0 < wind_speed < v:
+        return stop_time
+    return float(math.ceil(stop_time * v / (v - wind_speed)))
 
 
 def _suite_one(job: tuple) -> dict:
@@ -66,6 +81,9 @@ def _suite_one(job: tuple) -> dict:
     if wind is not None:
         scn.set_wind(*wind)
         name = scn.name = f"{scn.name}_wind{wind[0]:g}_from{wind[1]:03.0f}"
+        scn.simulation.stop_time = headwind_stop_time(
+            scn.simulation.stop_time, [a.speed for a in scn.aircraft], wind[0]
+        )
     try:
         res = run(scn, controller_fmu, plant_fmu, progress=False)
     except MasterError as exc:
