@@ -49,3 +49,13 @@ def test_wind_variants_stretch_the_stop_time_by_the_headwind_ratio() -> None:
     assert headwind_stop_time(160.0, [75.0, 80.0], 20.0) == 219.0
     assert headwind_stop_time(160.0, [75.0], 0.0) == 160.0
     assert headwind_stop_time(160.0, [20.0], 25.0) == 160.0  # no ground speed into the wind: left alone
+
+
+def test_a_headwind_near_the_airspeed_is_an_error_row_not_a_huge_run() -> None:
+    """--wind 74.9 against 75 m/s would stretch head_on to 1.2e5 s (1.2e6 steps): the row says why, nothing is flown."""
+    from orchestrator.commands.suite import _suite_one
+    from orchestrator.scenario import shipped_scenarios
+
+    row = _suite_one(("head_on", str(shipped_scenarios()["head_on"]), True, None, None, [], (74.9, 0.0)))
+    assert row["pass"] is False and row["scenario"] == "head_on_wind74.9_from000"
+    assert "--wind 74.9: the stretched stop time" in row["error"] and "at most 100000 steps" in row["error"]

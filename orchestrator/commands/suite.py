@@ -72,7 +72,7 @@ def _suite_one(job: tuple) -> dict:
     from orchestrator.commands.shared import _apply_overrides
     from orchestrator.master import MasterError, run
     from orchestrator.metrics import run_metrics, suite_row
-    from orchestrator.scenario import load_scenario
+    from orchestrator.scenario import ScenarioError, check_time_grid, load_scenario
 
     name, path, avoid, controller_fmu, plant_fmu, overrides, wind = job
     scn = load_scenario(path)
@@ -81,9 +81,12 @@ def _suite_one(job: tuple) -> dict:
     if wind is not None:
         scn.set_wind(*wind)
         name = scn.name = f"{scn.name}_wind{wind[0]:g}_from{wind[1]:03.0f}"
-        scn.simulation.stop_time = headwind_stop_time(
-            scn.simulation.stop_time, [a.speed for a in scn.aircraft], wind[0]
-        )
+        sim = scn.simulation
+        sim.stop_time = headwind_stop_time(sim.stop_time, [a.speed for a in scn.aircraft], wind[0])
+        try:  # a headwind close to the airspeed stretches the run beyond the step limit
+            check_time_grid(sim.stop_time, sim.step, f"--wind {wind[0]:g}: the stretched stop time")
+        except ScenarioError as exc:
+            return {"scenario": name, "error": str(exc), "pass": False}
     try:
         res = run(scn, controller_fmu, plant_fmu, progress=False)
     except MasterError as exc:
