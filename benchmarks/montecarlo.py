@@ -1,10 +1,11 @@
 """Monte Carlo throughput: encounter pairs per hour, 1 -> 2 worker scaling, and where one encounter's time goes.
 
 ``python benchmarks/montecarlo.py`` flies the same encounters (``0 .. n-1`` of the default
-model, both runs each, through both FMUs, with the compiled controller kernels when a C
-compiler is there) with the local process-pool engine at 1 and 2 workers, and with a Dask
-``LocalCluster`` of 2 workers, ``--repeats`` times each after a warm-up batch (which starts
-the worker processes and loads the FMUs), and prints the medians as a markdown table:
+model, both runs each, through both FMUs of ``--backend``: by default the native build where a C
+compiler is found, else the pythonfmu one with the compiled controller kernels) with the local
+process-pool engine at 1 and 2 workers, and with a Dask ``LocalCluster`` of 2 workers,
+``--repeats`` times each after a warm-up batch (which starts the worker processes and loads the
+FMUs), and prints the medians as a markdown table:
 
 * pairs per hour: encounters (each flown with and without avoidance) per hour of wall time;
 * scaling efficiency from 1 to 2 workers: ``T1 / (2 T2)`` of the median wall times;
@@ -28,7 +29,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from orchestrator.cli import ensure_fmus  # noqa: E402
+from orchestrator.commands.shared import add_backend_argument, ensure_fmus, resolve_backend  # noqa: E402
 from orchestrator.montecarlo.batch import Progress, open_batch, run_batch  # noqa: E402
 from orchestrator.montecarlo.engine import DaskEngine, Engine, LocalEngine  # noqa: E402
 from orchestrator.montecarlo.model import DEFAULT_MODEL  # noqa: E402
@@ -48,17 +49,21 @@ def _cpu_seconds(engine: Engine) -> float | None:
     return total
 
 
-def _batch(engine: Engine, n: int, seed: int, dist: str, chunk: int, first: int = 0) -> tuple[float, float | None]:
+def _batch(
+    engine: Engine, n: int, seed: int, dist: str, chunk: int, backend: str, first: int = 0
+) -> tuple[float, float | None]:
     """Wall time (s) of one batch of encounters ``first .. first+n-1`` into a new store, and the workers' CPU time."""
     with tempfile.TemporaryDirectory(prefix="mc_bench_") as tmp:
-        store = open_batch(Path(tmp), seed, DEFAULT_MODEL, resume=False)
+        store = open_batch(Path(tmp), seed, DEFAULT_MODEL, resume=False, backend=backend)
         with store:
             if first:  # the warm-up uses other encounters than the timed batches
                 store.write(
                     [{"seed": seed, "idx": i, "equipped": e, "status": "skip"} for i in range(first) for e in (0, 1)]
                 )
             t0, c0 = time.perf_counter(), _cpu_seconds(engine)
-            prog = run_batch(store, engine, seed, first + n, DEFAULT_MODEL, dist, chunk, Progress(0, stream=None))
+            prog = run_batch(
+                store, engine, seed, first + n, DEFAULT_MODEL, dist, chunk, Progress(0, stream=None), backend=backend
+            )
             wall = time.perf_counter() - t0
             c1 = _cpu_seconds(engine)
             cpu = None if c0 is None or c1 is None else c1 - c0
@@ -69,14 +74,14 @@ def _batch(engine: Engine, n: int, seed: int, dist: str, chunk: int, first: int 
     return wall, cpu
 
 
-def measure(name: str, make, n: int, repeats: int, seed: int, dist: str, chunk: int) -> dict:
+def measure(name: str, make, n: int, repeats: int, seed: int, dist: str, chunk: int, backend: str) -> dict:
     """Warm up, then time ``repeats`` batches of the same ``n`` encounters; the walls and the median rate."""
     engine = make()
     try:
-        _batch(engine, engine.workers, seed, dist, 1, first=10_000)  # start the workers, load the FMUs
+        _batch(engine, engine.workers, seed, dist, 1, backend, first=10_000)  # start the workers, load the FMUs
         walls, cpus, loads = [], [], []
         for r in range(repeats):
-            wall, cpu = _batch(engine, n, seed, dist, chunk)
+            wall, cpu = _batch(engine, n, seed, dist, chunk, backend)
             walls.append(wall)
             cpus.append(cpu)
             loads.append(os.getloadavg()[0])
@@ -96,7 +101,7 @@ def measure(name: str, make, n: int, repeats: int, seed: int, dist: str, chunk: 
     }  # fmt: skip
 
 
-def profile_pair(seed: int, index: int, dist: str) -> list[tuple[str, float]]:
+def profile_pair(seed: int, index: int, dist: str, backend: str) -> list[tuple[str, float]]:
     """Where the time of one encounter pair goes, in this process: (part, seconds, both runs summed).
 
     The controller's share is its own measurement (the ``step_time`` and ``qp_solve_time``
@@ -108,7 +113,7 @@ def profile_pair(seed: int, index: int, dist: str) -> list[tuple[str, float]]:
     from orchestrator.montecarlo.sampler import sample_encounter
     from orchestrator.montecarlo.worker import worker_fmus
 
-    fmus = worker_fmus(dist)
+    fmus = worker_fmus(dist, backend)
     enc = sample_encounter(DEFAULT_MODEL, seed, index)
     scn = encounter_scenario(enc)
     run(scn, fmus["controller"], fmus["plant"], progress=False)  # warm: unpack and load the FMUs
@@ -152,20 +157,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dask-repeats", type=int, default=None, help="repeats of the Dask row (default: --repeats)")
     ap.add_argument("--no-profile", action="store_true")
     ap.add_argument("--dist", type=Path, default=Path("dist"))
+    add_backend_argument(ap)
     ap.add_argument("--out", type=Path, default=Path("results/benchmarks_montecarlo"))
     args = ap.parse_args(argv)
-    ensure_fmus(args.dist)
+    backend = resolve_backend(args.backend)
+    ensure_fmus(args.dist, backend=backend)
     dist = str(args.dist.resolve())
     rows = [
-        measure("local pool", lambda: LocalEngine(1), args.n, args.repeats, args.seed, dist, args.chunk),
-        measure("local pool", lambda: LocalEngine(2), args.n, args.repeats, args.seed, dist, args.chunk),
+        measure("local pool", lambda: LocalEngine(1), args.n, args.repeats, args.seed, dist, args.chunk, backend),
+        measure("local pool", lambda: LocalEngine(2), args.n, args.repeats, args.seed, dist, args.chunk, backend),
     ]
     if not args.no_dask:
         reps = args.dask_repeats or args.repeats
         rows.append(measure("dask LocalCluster", lambda: DaskEngine("local", 2), args.n, reps, args.seed, dist,
-                            args.chunk))  # fmt: skip
+                            args.chunk, backend))  # fmt: skip
     eff = rows[0]["median_wall"] / (2 * rows[1]["median_wall"])
-    print(f"\nMonte Carlo throughput, {args.n} encounters (x2 runs) per batch, median of {args.repeats}, "
+    print(f"\nMonte Carlo throughput, {backend} FMUs, {args.n} encounters (x2 runs) per batch, "
+          f"median of {args.repeats}, "
           f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f}\n")  # fmt: skip
     print("| engine | workers | wall per batch, median [s] | pairs per hour | worker CPU per pair [s] | walls [s] "
           "| load |")  # fmt: skip
@@ -183,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"CPU per pair 1 -> 2 workers: {rows[0]['cpu_per_pair']:.2f} -> {rows[1]['cpu_per_pair']:.2f} s "
               f"(ratio {rows[0]['cpu_per_pair'] / rows[1]['cpu_per_pair']:.3f}); on 2 idle cores that is "
               f"{ideal:.0f} pairs/h")  # fmt: skip
-    prof = [] if args.no_profile else profile_pair(args.seed, 0, dist)
+    prof = [] if args.no_profile else profile_pair(args.seed, 0, dist, backend)
     if prof:
         print("\nprofile of one encounter pair (encounter 0, both runs), in this process:\n")
         print("| part | s |")
@@ -192,7 +200,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {k} | {v:.2f} |")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(
-        json.dumps({"rows": rows, "scaling_efficiency": eff, "profile": prof, "n": args.n}, indent=2)
+        json.dumps(
+            {"backend": backend, "rows": rows, "scaling_efficiency": eff, "profile": prof, "n": args.n}, indent=2
+        )
     )
     return 0
 

@@ -9,17 +9,20 @@ Figures (problem B1, :mod:`b1`, unless stated):
 
 1. Controller step time through the FMU (``fmi2DoStep`` of the built controller FMU, called
    by fmpy through :class:`orchestrator.master.FmuComponent`, with the Python plant in the
-   loop) and as a library call (:meth:`fmu_src.mpc.controller.MpcController.step`), broken down
-   into SDC + ZOH, QP value updates (incl. OSQP ``update``), OSQP's own solve and the rest.
+   loop; the pythonfmu FMU and, where a C compiler is found, the native one) and as a library
+   call (:meth:`fmu_src.mpc.controller.MpcController.step`), broken down into SDC + ZOH, QP
+   value updates (incl. OSQP ``update``), OSQP's own solve and the rest.
 2. Overhead ratio: controller step / OSQP solve.
 3. Scaling on the recorded B1 states: step time against the horizon N (look-ahead fixed at
    24 s, so the geometric grid is refined) and against the number of active slots, with a
    fitted growth exponent.
-4. Closed-loop real-time factor through the fmpy master (both FMUs) of the shipped
-   scenarios ``default``, ``coop_2`` and ``coop_4`` (1, 2 and 4 UAVs).
+4. Closed-loop real-time factor through the fmpy master (both FMUs, of each build) of the
+   shipped scenarios ``default``, ``coop_2`` and ``coop_4`` (1, 2 and 4 UAVs).
 5. The peer (:mod:`peer_ipopt`): the same optimal control problem as an NLP in CasADi,
-   solved by IPOPT, per solve and pair by pair on the same recorded states, and in closed
-   loop on B1 (separation, speed, extra path, failures).
+   solved by IPOPT, per solve and pair by pair on the same recorded states (against the library
+   call and against the native FMU), and in closed loop on B1 (separation, speed, extra path,
+   failures); acados' per-solve time on the same OCP, measured outside the project, is a
+   reference figure (:data:`ACADOS_SOLVE_MS`).
 
 Examples
 --------
@@ -62,6 +65,7 @@ import b1  # noqa: E402
 
 from fmu_src.fmi.config import build_controller  # noqa: E402
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES  # noqa: E402
+from fmu_src.mpc.kernels import find_c_compiler  # noqa: E402
 from fmu_src.mpc.status import SOLVED_STATUSES  # noqa: E402
 from plant.integrators import RigidBodyPlant  # noqa: E402
 from plant.params import AirframeParams  # noqa: E402
@@ -75,7 +79,15 @@ TARGETS = {
     "step_over_solve": 2.0,
     "rtf_1uav": 20.0,
     "growth_exponent": 1.0,
+    # The native build (issue 15): its doStep, its speed-up on the peer and its real-time factor.
+    "native_step_p50_ms": 1.0,
+    "native_step_p99_ms": 2.0,
+    "native_rtf_1uav": 60.0,
+    "native_over_acados": 3.0,
 }
+#: acados (SQP-RTI, HPIPM partial condensing) on the peer's OCP, per solve on this machine, ms: measured
+#: outside the project (issue 15), a reference figure that this benchmark does not re-measure.
+ACADOS_SOLVE_MS = 3.4
 #: Status codes of the controller that mean the QP produced the command (a sorted list:
 #: ``np.isin`` does not look inside a set).
 SOLVED = sorted(SOLVED_STATUSES)
@@ -395,12 +407,15 @@ def part_numpy(cfg: Settings) -> dict:
     return _loops_summary([library_closed_loop(cfg.duration, kernels=None) for _ in range(cfg.numpy_repeats)])
 
 
-def part_fmu(cfg: Settings, dist: Path) -> dict:
-    """Figure 1/2 through the FMU: ``cfg.fmu_repeats`` closed loops with fmpy calling ``fmi2DoStep``."""
+def part_fmu(cfg: Settings, dist: Path, backend: str = "python") -> dict:
+    """Figure 1/2 through the FMU: ``cfg.fmu_repeats`` closed loops with fmpy calling ``fmi2DoStep``.
+
+    ``backend``: the pythonfmu controller (``"python"``) or the native one (``"native"``).
+    """
     from fmu_src.export import read_build_info
     from orchestrator.cli import ensure_fmus
 
-    fmus = ensure_fmus(dist, quiet=True)
+    fmus = ensure_fmus(dist, quiet=True, backend=backend)
     traces = [fmu_closed_loop(cfg.duration, fmus["controller"]) for _ in range(cfg.fmu_repeats)]
     s = slice(1, None)
     do = np.concatenate([tr.step[s] for tr in traces])
@@ -422,6 +437,8 @@ def part_fmu(cfg: Settings, dist: Path) -> dict:
         "quality": traces[0].quality(),
         "fmu": str(fmus["controller"]),
         "kernels": (read_build_info(fmus["controller"]) or {}).get("kernels", {}),
+        "_doStep": traces[0].step,
+        "_solve": traces[0].solve,
     }
 
 
@@ -471,14 +488,14 @@ def part_profile(cfg: Settings, trace: Trace, out_dir: Path) -> dict:
     return {"file": path.name, "samples": len(r["step"]), "top_tottime": top, "top_cumtime": cum}
 
 
-def part_rtf(cfg: Settings, dist: Path) -> dict:
-    """Figure 4: real-time factor of the shipped scenarios through the fmpy master with both FMUs."""
+def part_rtf(cfg: Settings, dist: Path, backend: str = "python") -> dict:
+    """Figure 4: real-time factor of the shipped scenarios through the fmpy master with both FMUs of ``backend``."""
     from orchestrator.cli import ensure_fmus
     from orchestrator.master import run
     from orchestrator.metrics import run_metrics
     from orchestrator.scenario import load_scenario
 
-    fmus = ensure_fmus(dist, quiet=True)
+    fmus = ensure_fmus(dist, quiet=True, backend=backend)
     out = []
     for name in cfg.rtf_scenarios:
         rtf, steps, fails, min_sep = [], [], [], []
@@ -505,7 +522,7 @@ def part_rtf(cfg: Settings, dist: Path) -> dict:
                 "min_separation": float(np.min(min_sep)) if name != "default" else None,
             }
         )
-    return {"runs": cfg.rtf_repeats, "scenarios": out}
+    return {"runs": cfg.rtf_repeats, "backend": backend, "scenarios": out}
 
 
 # --- the peer -----------------------------------------------------------------------------------
@@ -585,6 +602,18 @@ def peer_closed_loop(duration: float, options) -> tuple[dict, Trace]:
         "failures": int(len(rec) - rec[:, 3].sum()),
         "quality": tr.quality(),
     }, tr
+
+
+def native_pair_ratios(peer_replay_result: dict, native: dict) -> dict:
+    """The peer against the native FMU, pair by pair on B1's samples.
+
+    The native closed loop flies the Python one's states within 1e-8 m (``tests/test_native_controller.py``),
+    so sample k of both is the same state: peer step / native ``fmi2DoStep`` and IPOPT / OSQP per sample.
+    """
+    m = min(len(peer_replay_result["_step"]), len(native["_doStep"]))
+    step = peer_replay_result["_step"][1:m] / native["_doStep"][1:m]
+    solver = peer_replay_result["_ipopt"][1:m] / np.maximum(native["_solve"][1:m], 1e-9)
+    return {"pairs": int(m - 1), "step": stats(step), "solver": stats(solver)}
 
 
 def part_peer(cfg: Settings, trace: Trace, ours_replay: dict) -> dict:
@@ -716,6 +745,16 @@ def tables(R: dict) -> str:
                 f"({fmu['iterations']['p99']:.0f}) | {fmu['doStep_p50_over_solve_p50']:.2f} "
                 f"({fmu['doStep_over_solve']['p50']:.2f}) | {fmu['failures']} |"
             )
+        nat = R.get("native")
+        if nat:
+            L.append(
+                f"| native FMU fmi2DoStep (fmpy; C, no Python) | {nat['doStep_ms']['p50']:.2f} "
+                f"| {nat['doStep_ms']['p99']:.2f} | - | - "
+                f"| {nat['solve_ms']['p50']:.2f} ({nat['solve_ms']['p99']:.2f}) "
+                f"| {nat['wrapper_ms']['p50']:.2f} (fmpy call) | {nat['iterations']['p50']:.0f} "
+                f"({nat['iterations']['p99']:.0f}) | {nat['doStep_p50_over_solve_p50']:.2f} "
+                f"({nat['doStep_over_solve']['p50']:.2f}) | {nat['failures']} |"
+            )
         L.append("")
         note = (
             f"Per-run medians of the library step: {', '.join(f'{v:.2f}' for v in lib['run_medians_ms'])} ms; "
@@ -734,6 +773,13 @@ def tables(R: dict) -> str:
                 f"(p99 {fmu['inner_step_ms']['p99']:.2f}); setting the 84 inputs and reading the outputs "
                 f"through fmpy adds {fmu['exchange_ms']['p50']:.2f} ms per sample outside doStep. "
                 f"FMU arithmetic: kernels {fmu.get('kernels', {}).get('status', '?')} (build_info.json)."
+            )
+        if nat:
+            note += (
+                f" Native FMU ({nat['runs']} closed loops, `dist/native`): the sample inside doStep takes "
+                f"{nat['inner_step_ms']['p50']:.2f} ms (p99 {nat['inner_step_ms']['p99']:.2f}), its own clock; "
+                f"per-run medians of doStep {', '.join(f'{v:.2f}' for v in nat['run_medians_ms'])} ms; min separation "
+                f"{nat['quality']['min_separation']:.1f} m."
             )
         L.append(note)
         L.append("")
@@ -769,19 +815,21 @@ def tables(R: dict) -> str:
             "(the QP always carries the 8 keep-out rows per node; inactive slots have no lower bound)."
         )
         L.append("")
-    rtf = R.get("rtf")
-    if rtf:
-        L.append(f"### 4. Closed-loop real-time factor through the fmpy master, both FMUs ({rtf['runs']} runs each)")
+    rtf, nrtf = R.get("rtf"), R.get("native_rtf")
+    if rtf or nrtf:
+        runs = (rtf or nrtf)["runs"]
+        L.append(f"### 4. Closed-loop real-time factor through the fmpy master, both FMUs ({runs} runs each)")
         L.append("")
-        L.append("| scenario | UAVs | simulated [s] | RTF p50 | RTF worst run | RTF x UAVs | step p50 [ms] "
+        L.append("| build | scenario | UAVs | simulated [s] | RTF p50 | RTF worst run | RTF x UAVs | step p50 [ms] "
                  "| step p99 [ms] | solver failures |")  # fmt: skip
-        L.append("|---|---|---|---|---|---|---|---|---|")
-        for s in rtf["scenarios"]:
-            L.append(
-                f"| {s['scenario']} | {s['uavs']} | {s['simulated_s']:.0f} | {s['rtf']['p50']:.1f} "
-                f"| {s['rtf']['min']:.1f} | {s['rtf']['p50'] * s['uavs']:.1f} | {s['step_ms']['p50']:.2f} "
-                f"| {s['step_ms']['p99']:.2f} | {s['solver_failures']} |"
-            )
+        L.append("|---|---|---|---|---|---|---|---|---|---|")
+        for part_ in (rtf, nrtf):
+            for s in (part_ or {}).get("scenarios", []):
+                L.append(
+                    f"| {part_.get('backend', 'python')} | {s['scenario']} | {s['uavs']} | {s['simulated_s']:.0f} "
+                    f"| {s['rtf']['p50']:.1f} | {s['rtf']['min']:.1f} | {s['rtf']['p50'] * s['uavs']:.1f} "
+                    f"| {s['step_ms']['p50']:.2f} | {s['step_ms']['p99']:.2f} | {s['solver_failures']} |"
+                )
         L.append("")
     peer = R.get("peer")
     if peer and "skipped" not in peer:
@@ -811,6 +859,14 @@ def tables(R: dict) -> str:
                 f"Peer / ours per solve, pair by pair on the same states: p50 {pr['p50']:.1f}x, p90 {pr['p90']:.1f}x, "
                 f"min {pr['min']:.1f}x (whole sample against whole sample); solver against solver (IPOPT / OSQP) "
                 f"p50 {rp['pair_ratio_solver']['p50']:.1f}x. Ratio of the medians: {rp['ratio_of_medians']:.1f}x."
+            )
+            L.append("")
+        npr = peer.get("native_pairs")
+        if npr:
+            L.append(
+                f"Peer / native FMU, pair by pair over {npr['pairs']} B1 samples (the same states within 1e-8 m): "
+                f"peer step / native doStep p50 {npr['step']['p50']:.1f}x, p90 {npr['step']['p90']:.1f}x, "
+                f"min {npr['step']['min']:.1f}x; IPOPT / OSQP p50 {npr['solver']['p50']:.1f}x."
             )
             L.append("")
         L.append("| closed loop on B1 | min separation [m] | mean speed [m/s] | extra path [m] | max lateral dev. [m] "
@@ -893,6 +949,21 @@ def tables(R: dict) -> str:
         one = [s for s in rtf["scenarios"] if s["uavs"] == 1]
         if one:
             rows.append(("RTF, 1 UAV (default) >= 20", one[0]["rtf"]["p50"], TARGETS["rtf_1uav"], False))
+    nat = R.get("native")
+    if nat:
+        p50 = nat["doStep_ms"]["p50"]
+        rows.append(("native FMU doStep p50 <= 1 ms", p50, TARGETS["native_step_p50_ms"], True))
+        rows.append(("native FMU doStep p99 <= 2 ms", nat["doStep_ms"]["p99"], TARGETS["native_step_p99_ms"], True))
+        rows.append((f"acados' {ACADOS_SOLVE_MS} ms (measured outside) / native doStep p50 >= 3",
+                     ACADOS_SOLVE_MS / p50, TARGETS["native_over_acados"], False))  # fmt: skip
+    if peer and "skipped" not in peer and peer.get("native_pairs"):
+        rows.append(("peer / native per solve (p50 of pairs) >= 20", peer["native_pairs"]["step"]["p50"],
+                     TARGETS["peer_speedup"], False))  # fmt: skip
+    if nrtf:
+        one = [s for s in nrtf["scenarios"] if s["uavs"] == 1]
+        if one:
+            rows.append(("RTF, 1 UAV (default), native >= 60", one[0]["rtf"]["p50"], TARGETS["native_rtf_1uav"],
+                         False))  # fmt: skip
     if sc:
         rows.append(("growth exponent in N <= 1", sc["horizon_exponent"], TARGETS["growth_exponent"], True))
         rows.append(("growth exponent in slots <= 1", sc["slots_exponent"], TARGETS["growth_exponent"], True))
@@ -1026,6 +1097,7 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--repeats", type=int, help="library closed loops of B1 (default 5)")
     ap.add_argument("--duration", type=float, help=f"B1 closed-loop duration, s (default {b1.DURATION:g})")
     ap.add_argument("--no-fmu", action="store_true", help="skip the FMU doStep timing")
+    ap.add_argument("--no-native", action="store_true", help="skip the native FMU rows (doStep, RTF, peer ratio)")
     ap.add_argument("--no-rtf", action="store_true", help="skip the real-time factors")
     ap.add_argument("--no-scaling", action="store_true", help="skip the scaling in N and slots")
     ap.add_argument("--no-peer", action="store_true", help="skip the IPOPT peer")
@@ -1070,6 +1142,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg.duration, avoidance_enabled=0).quality())  # fmt: skip
     if not args.no_fmu:
         R["fmu"] = part("FMU doStep closed loops", part_fmu, cfg, args.dist)
+    native = not args.no_native and find_c_compiler() is not None
+    if native:
+        R["native"] = part("native FMU doStep closed loops", part_fmu, cfg, args.dist, "native")
     ref = part("replay of the recorded states (N = 30, 8 slots)", replay, traces[0], cfg.peer_samples)
     R["scaling_ref"] = breakdown(**ref)
     if not args.no_scaling:
@@ -1077,6 +1152,8 @@ def main(argv: list[str] | None = None) -> int:
     R["profile"] = part("cProfile", part_profile, cfg, traces[0], out)
     if not args.no_rtf:
         R["rtf"] = part("real-time factors", part_rtf, cfg, args.dist)
+        if native:
+            R["native_rtf"] = part("real-time factors, native FMUs", part_rtf, cfg, args.dist, "native")
     peer_step = None
     if not args.no_peer:
         try:
@@ -1086,6 +1163,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             R["peer"] = part("IPOPT peer", part_peer, cfg, traces[0], ref)
             peer_step = R["peer"]["replay"]["_step"]
+            if R.get("native"):
+                R["peer"]["native_pairs"] = native_pair_ratios(R["peer"]["replay"], R["native"])
             if args.tune_peer:
                 R["tuning"] = part("peer tuning sweep", part_tune, cfg, traces[0])
             if not args.no_dompc:

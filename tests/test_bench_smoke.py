@@ -20,6 +20,12 @@ RUN = ROOT / "benchmarks" / "run.py"
 HAS_CASADI = importlib.util.find_spec("casadi") is not None
 
 
+def _has_cc() -> bool:
+    from fmu_src.mpc.kernels import find_c_compiler
+
+    return find_c_compiler() is not None
+
+
 def _run(tmp_path: Path, fmus: dict[str, Path], *extra: str) -> dict:
     out = tmp_path / "bench"
     cmd = [sys.executable, str(RUN), "--quick", "--out", str(out), "--dist", str(fmus["controller"].parent), *extra]
@@ -43,6 +49,12 @@ def test_quick_benchmark_without_peer(tmp_path, fmus):
     assert [s["uavs"] for s in r["rtf"]["scenarios"]] == [1, 2, 4]
     assert r["environment"]["packages"]["osqp"]
     assert "peer" not in r
+    if _has_cc():  # the native rows: its doStep on B1 and its real-time factors
+        nat = r["native"]
+        assert nat["doStep_ms"]["n"] > 0 and nat["failures"] == 0 and nat["fmu"].endswith("native/UavMpcController.fmu")
+        assert nat["doStep_ms"]["p50"] >= nat["inner_step_ms"]["p50"] > nat["solve_ms"]["p50"] > 0
+        assert r["native_rtf"]["backend"] == "native"
+        assert [s["scenario"] for s in r["native_rtf"]["scenarios"]] == ["default", "coop_2", "coop_4"]
 
 
 @pytest.mark.skipif(not HAS_CASADI, reason="casadi is not installed (the bench extra): the IPOPT peer is skipped")
@@ -52,6 +64,9 @@ def test_quick_benchmark_peer(tmp_path, fmus):
     assert peer["model_check_max_rel_error"] < 1e-9  # the NLP's model is the plant's
     assert peer["replay"]["samples"] > 0 and peer["replay"]["step_ms"]["p50"] > 0
     assert "pair_ratio_step" in peer["replay"]
+    if _has_cc():  # the peer against the native FMU, sample by sample
+        assert peer["native_pairs"]["pairs"] == peer["replay"]["samples"] - 1
+        assert peer["native_pairs"]["step"]["p50"] > 0 and peer["native_pairs"]["solver"]["p50"] > 0
     assert peer["closed_loop"]["quality"]["mean_speed"] > 70.0
     assert len(r["tuning"]) > 3
 

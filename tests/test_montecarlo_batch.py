@@ -219,7 +219,7 @@ def test_exported_encounter_flies_identically_with_uavmpc_run(fmus: dict[str, Pa
     assert exp.wait(timeout=60) == 0, exp.stderr.read()
     path = tmp_path / "mc_s9_i3.toml"
     res = _cli(["run", str(path), "--no-plots", "--quiet", "--dist", str(fmus["controller"].parent),
-                "--out", str(tmp_path / "res")])  # fmt: skip
+                "--backend", "python", "--out", str(tmp_path / "res")])  # fmt: skip
     _, err = res.communicate(timeout=120)
     assert res.returncode == 0, err
     model = parse_model(__import__("tomllib").loads(model_file.read_text()))

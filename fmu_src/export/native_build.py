@@ -62,9 +62,11 @@ NATIVE_SUBDIR = "native"
 #: Tool name written to the model description.
 GENERATION_TOOL = "uavmpc native build (fmu_src/export/native_build.py)"
 #: Flags of the binary build. ``-ffp-contract=off``: no fused multiply-add, so that the C does
-#: the floating-point operations of the Python it mirrors; ``-s``: no symbol table (and so no
-#: file names); the sources are compiled from their own folder under relative names.
-CFLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall", "-Wextra")
+#: the floating-point operations of the Python it mirrors (``-O3`` vectorises, but without
+#: ``-ffast-math`` it never reorders a sum, so the results are those of ``-O2``: the cross-check
+#: tests hold both; B1's sample took 1.26 ms at ``-O2`` and 1.09 ms at ``-O3``); ``-s``: no symbol
+#: table (and so no file names); the sources are compiled from their own folder under relative names.
+CFLAGS = ("-std=c99", "-O3", "-fPIC", "-shared", "-fvisibility=hidden", "-ffp-contract=off", "-Wall", "-Wextra")
 LDFLAGS = ("-s", "-Wl,-z,defs", "-lm")
 
 #: The CoSimulation flags of a native FMU: the pythonfmu FMUs' flags, but a compiled binary needs

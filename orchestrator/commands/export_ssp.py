@@ -31,6 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     subparsers : argparse._SubParsersAction
         The ``uavmpc`` sub-command parsers.
     """
+    from orchestrator.commands.shared import add_backend_argument
+
     p = subparsers.add_parser(
         "export-ssp",
         help="write the closed loop of a scenario as an SSP (.ssp) for libcosim and other SSP tools",
@@ -43,6 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale (default: %(default)s)"
     )
+    add_backend_argument(p)
     p.add_argument("--stop-time", type=float, help="override the scenario's stop time, s")
     p.add_argument("--no-avoid", action="store_true", help="switch collision avoidance off for every aircraft")
     p.add_argument(
@@ -73,7 +76,7 @@ def main(args: argparse.Namespace) -> int:
         0 on success, 1 when ``--check`` finds a larger difference or libcosim fails,
         2 when the scenario is invalid or cannot be exported.
     """
-    from orchestrator.commands.shared import ensure_fmus
+    from orchestrator.commands.shared import ensure_fmus_or_none, resolve_backend
     from orchestrator.scenario import ScenarioError, check_stop_time, load_scenario
     from orchestrator.ssp import SspError, compare_with_master, export_ssp
 
@@ -87,7 +90,9 @@ def main(args: argparse.Namespace) -> int:
     if args.no_avoid:
         scn.set_avoidance(False)
     out = args.out if args.out is not None else Path("results") / f"{scn.name}.ssp"
-    fmus = ensure_fmus(args.dist)
+    fmus = ensure_fmus_or_none(args.dist, "export-ssp", resolve_backend(args.backend))
+    if fmus is None:
+        return 2
     try:
         path = export_ssp(scn, fmus["controller"], fmus["plant"], out)
     except SspError as exc:

@@ -45,6 +45,8 @@ def _nonnegative(text: str) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``montecarlo`` parser and its ``run``, ``report`` and ``export`` sub-parsers."""
+    from orchestrator.commands.shared import add_backend_argument
+
     mc = subparsers.add_parser(
         "montecarlo", help="Monte Carlo safety evaluation: risk ratios over a seeded encounter model"
     )
@@ -63,6 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     r.add_argument("--chunk", type=_positive, default=4, help="encounters per job (default: %(default)s)")
     r.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
+    add_backend_argument(r)
     r.add_argument(
         "--worker-dist",
         help="FMU folder on the workers (default: --dist resolved; built there if missing or stale)",
@@ -98,21 +101,22 @@ def _batch_model(args: argparse.Namespace):
 
 
 def _run(args: argparse.Namespace) -> int:
-    from orchestrator.commands.shared import ensure_fmus_or_none, error
+    from orchestrator.commands.shared import ensure_fmus_or_none, error, resolve_backend
     from orchestrator.montecarlo.batch import Progress, open_batch, run_batch
     from orchestrator.montecarlo.distributions import ModelError
     from orchestrator.montecarlo.engine import make_engine
     from orchestrator.montecarlo.store import STORE_NAME, StoreError
 
     new = not (args.out / STORE_NAME).exists()
+    backend = resolve_backend(args.backend, args.quiet)  # on the coordinator: the workers get its answer
     try:
         model = _batch_model(args)
-        store = open_batch(args.out, args.seed, model, args.resume)
+        store = open_batch(args.out, args.seed, model, args.resume, backend)
     except (ModelError, StoreError) as exc:
         error("montecarlo", exc)
         return 2
     with store:
-        fmus = ensure_fmus_or_none(args.dist, "montecarlo")
+        fmus = ensure_fmus_or_none(args.dist, "montecarlo", backend)
         if fmus is None:
             return 2
         dist = args.worker_dist or str(args.dist.resolve())
@@ -129,8 +133,8 @@ def _run(args: argparse.Namespace) -> int:
                     (args.out / (STORE_NAME + suffix)).unlink(missing_ok=True)
             return 2
         print(
-            f"montecarlo: {args.n} encounters of seed {args.seed}, each with and without avoidance, on "
-            f"{engine.name} ({engine.workers} workers), chunks of {args.chunk}, into {store.path}",
+            f"montecarlo: {args.n} encounters of seed {args.seed}, each with and without avoidance, by the "
+            f"{backend} FMUs on {engine.name} ({engine.workers} workers), chunks of {args.chunk}, into {store.path}",
             file=sys.stderr,
         )
         from orchestrator.master import Terminated
@@ -138,7 +142,7 @@ def _run(args: argparse.Namespace) -> int:
         try:
             prog = run_batch(
                 store, engine, args.seed, args.n, model, dist, args.chunk,
-                Progress(total=args.n, stream=None if args.quiet else sys.stderr),
+                Progress(total=args.n, stream=None if args.quiet else sys.stderr), backend=backend,
             )  # fmt: skip
         except Terminated as exc:
             engine.close(abort=True)

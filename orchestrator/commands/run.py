@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     subparsers : argparse._SubParsersAction
         The ``uavmpc`` sub-command parsers.
     """
+    from orchestrator.commands.shared import add_backend_argument
+
     r = subparsers.add_parser("run", help="co-simulate a scenario (default: the built-in default scenario)")
     r.add_argument(
         "scenario", nargs="?", default="default", help="shipped scenario name or TOML file (default: %(default)s)"
@@ -33,6 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument(
         "--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale (default: %(default)s)"
     )
+    add_backend_argument(r)
     r.add_argument("--plant", choices=("fmu", "python"), help="override the scenario's plant kind")
     r.add_argument("--ordering", choices=("gauss-seidel", "jacobi"), help="override the scenario's ordering")
     r.add_argument("--stop-time", type=float, help="override the scenario's stop time, s")
@@ -60,7 +63,7 @@ def main(args: argparse.Namespace) -> int:
     int
         0 on success, 1 when the co-simulation or the writing fails, 2 on bad input.
     """
-    from orchestrator.commands.shared import _apply_overrides, ensure_fmus_or_none, error
+    from orchestrator.commands.shared import _apply_overrides, ensure_fmus_or_none, error, resolve_backend
     from orchestrator.master import MasterError, StderrProgress, run, write_results
     from orchestrator.metrics import format_summary, run_metrics, write_metrics
     from orchestrator.results import ResultsError, check_destination, staged_results
@@ -84,16 +87,21 @@ def main(args: argparse.Namespace) -> int:
     except (ScenarioError, ResultsError) as exc:
         error("run", exc)
         return 2
-    fmus = ensure_fmus_or_none(args.dist, "run")
+    backend = resolve_backend(args.backend, args.quiet)
+    fmus = ensure_fmus_or_none(args.dist, "run", backend)
     if fmus is None:
         return 2
-    print(f"co-simulating '{scn.name}' ({scn.simulation.ordering}, plant: {scn.simulation.plant}) ...", file=sys.stderr)
+    print(
+        f"co-simulating '{scn.name}' ({scn.simulation.ordering}, plant: {scn.simulation.plant}, {backend} FMUs) ...",
+        file=sys.stderr,
+    )
     try:
         result = run(scn, fmus["controller"], fmus["plant"], progress=None if args.quiet else StderrProgress(scn))
     except MasterError as exc:
         error("run", exc)
         return 1
     metrics = run_metrics(result)
+    metrics["backend"] = backend
     try:
         # Written beside `out` and moved into place at the end: a failed or killed run
         # leaves the previous results as they were.

@@ -25,6 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     subparsers : argparse._SubParsersAction
         The ``uavmpc`` sub-command parsers.
     """
+    from orchestrator.commands.shared import add_backend_argument
+
     su = subparsers.add_parser("suite", help="run every shipped encounter scenario and print one table")
     su.add_argument("--no-avoid", action="store_true", help="avoidance off: every scenario must then show a conflict")
     su.add_argument("--only", nargs="+", metavar="NAME", help="run only these scenarios")
@@ -52,6 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     su.add_argument("--out", type=Path, default=Path("results"), help="folder of the suite JSON (default: %(default)s)")
     su.add_argument("--dist", type=Path, default=Path("dist"), help="FMU folder, built if missing or stale")
+    add_backend_argument(su)
 
 
 def headwind_stop_time(stop_time: float, speeds: list[float], wind_speed: float) -> float:
@@ -99,7 +102,7 @@ def main(args: argparse.Namespace) -> int:
     import json
     from concurrent.futures import ProcessPoolExecutor
 
-    from orchestrator.commands.shared import _apply_overrides, ensure_fmus_or_none, error
+    from orchestrator.commands.shared import _apply_overrides, ensure_fmus_or_none, error, resolve_backend
     from orchestrator.master import Terminated
     from orchestrator.metrics import format_suite
     from orchestrator.scenario import ScenarioError, load_scenario, shipped_scenarios, wind_from
@@ -112,7 +115,8 @@ def main(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         error("suite", exc)
         return 2
-    fmus = ensure_fmus_or_none(args.dist, "suite")
+    backend = resolve_backend(args.backend)
+    fmus = ensure_fmus_or_none(args.dist, "suite", backend)
     if fmus is None:
         return 2
     shipped = sorted(shipped_scenarios().items())
@@ -125,13 +129,15 @@ def main(args: argparse.Namespace) -> int:
     winds = [None] if args.wind is None else [(args.wind, d) for d in args.wind_from]
     jobs = [(n, str(p), avoid, fmus["controller"], fmus["plant"], args.set, w) for n, p in encounters for w in winds]
     print(
-        f"running {len(jobs)} scenarios with avoidance {'on' if avoid else 'OFF'} ({args.jobs} workers) ...",
+        f"running {len(jobs)} scenarios with avoidance {'on' if avoid else 'OFF'} "
+        f"({backend} FMUs, {args.jobs} workers) ...",
         file=sys.stderr,
     )
     rows = []
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         try:
             for row in pool.map(_suite_one, jobs):
+                row["backend"] = backend
                 rows.append(row)
                 print(f"  {row['scenario']}: {'pass' if row['pass'] else 'FAIL'}", file=sys.stderr)
         except Terminated:

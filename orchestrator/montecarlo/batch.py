@@ -29,14 +29,17 @@ def model_json(model: EncounterModel) -> str:
     return json.dumps(model.to_toml(), sort_keys=True)
 
 
-def open_batch(out: Path, seed: int, model: EncounterModel, resume: bool) -> ResultStore:
-    """The batch's store: new, or (``resume``) the existing one, which must have the same seed and model.
+def open_batch(out: Path, seed: int, model: EncounterModel, resume: bool, backend: str = "python") -> ResultStore:
+    """The batch's store: new, or (``resume``) the existing one, which must have the same seed, model and backend.
+
+    ``backend``: the build of the FMUs that flies the batch (``"native"`` or ``"python"``), kept in
+    the store's metadata, so that one store never mixes the two builds.
 
     Raises
     ------
     StoreError
         A store exists and ``resume`` is false, none exists and ``resume`` is true, or the
-        stored seed or model differs from the one asked for.
+        stored seed, model or backend differs from the one asked for.
     """
     exists = (Path(out) / "montecarlo.sqlite").is_file()
     if exists and not resume:
@@ -54,8 +57,14 @@ def open_batch(out: Path, seed: int, model: EncounterModel, resume: bool) -> Res
         if meta.get("model") != model_json(model):
             store.close()
             raise StoreError(f"{out}: the store was made with another encounter model; resume with the same --model")
+        if meta.get("backend", "python") != backend:
+            store.close()
+            raise StoreError(
+                f"{out}: the store was flown by the {meta.get('backend', 'python')} FMUs, not --backend {backend}; "
+                f"resume with --backend {meta.get('backend', 'python')}"
+            )
     else:
-        store.set_meta(seed=seed, model=model_json(model), created=time.strftime("%Y-%m-%dT%H:%M:%S"))
+        store.set_meta(seed=seed, model=model_json(model), backend=backend, created=time.strftime("%Y-%m-%dT%H:%M:%S"))
     return store
 
 
@@ -132,6 +141,7 @@ def run_batch(
     chunk: int = 4,
     progress: Progress | None = None,
     job_fn: Callable = fly_chunk,
+    backend: str = "python",
 ) -> Progress:
     """Fly encounters ``0 .. n-1`` of ``seed`` (both runs each) on ``engine`` into ``store``.
 
@@ -154,6 +164,8 @@ def run_batch(
     job_fn : callable
         What a worker runs on a :class:`~.worker.ChunkJob` (default :func:`~.worker.fly_chunk`; a test
         passes one whose worker dies).
+    backend : str
+        Which build of the FMUs the workers fly: ``"native"`` or ``"python"``.
 
     Returns
     -------
@@ -171,7 +183,7 @@ def run_batch(
 
     def submit(indices: tuple[int, ...], attempt: int) -> None:
         key = f"uavmpc-mc-s{seed}-i{indices[0]}-n{len(indices)}-a{attempt}-{time.time_ns()}"
-        inflight[engine.submit(job_fn, ChunkJob(seed, indices, mj, dist), key)] = (indices, attempt)
+        inflight[engine.submit(job_fn, ChunkJob(seed, indices, mj, dist, backend), key)] = (indices, attempt)
 
     prog.report(force=True)
     try:

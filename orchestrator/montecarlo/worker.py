@@ -35,19 +35,22 @@ class ChunkJob:
         The encounter model as JSON (:meth:`EncounterModel.to_toml`).
     dist : str
         The FMU folder on the worker (built there if missing or stale).
+    backend : str
+        Which build flies: ``"native"`` (in ``dist/native``) or ``"python"``.
     """
 
     seed: int
     indices: tuple[int, ...]
     model: str
     dist: str
+    backend: str = "python"
 
 
 _MODELS: dict[str, EncounterModel] = {}
 #: Set once this process was told to stop (SIGTERM or SIGINT): the chunks it still receives are refused
 #: at once, so that a pool whose workers are stopped shuts down without flying the chunks already queued.
 _STOPPED: list[str] = []
-_FMUS: dict[str, dict[str, Path]] = {}
+_FMUS: dict[tuple[str, str], dict[str, Path]] = {}
 
 
 def _exit_when_idle(signum: int, frame: object) -> None:
@@ -70,17 +73,18 @@ def _model(text: str) -> EncounterModel:
     return _MODELS[text]
 
 
-def worker_fmus(dist: str) -> dict[str, Path]:
-    """The FMUs of ``dist``, built there first if missing or stale (once per process, under a lock)."""
-    if dist not in _FMUS:
+def worker_fmus(dist: str, backend: str = "python") -> dict[str, Path]:
+    """The ``backend`` FMUs of ``dist``, built there first if missing or stale (once per process, under a lock)."""
+    key = (dist, backend)
+    if key not in _FMUS:
         from orchestrator.commands.shared import ensure_fmus
 
         folder = Path(dist)
         folder.mkdir(parents=True, exist_ok=True)
         with open(folder / ".montecarlo-build.lock", "w") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
-            _FMUS[dist] = ensure_fmus(folder, quiet=True)
-    return _FMUS[dist]
+            _FMUS[key] = ensure_fmus(folder, quiet=True, backend=backend)
+    return _FMUS[key]
 
 
 def failed_row(seed: int, index: int, equipped: bool, error: str, sample: dict | None = None) -> dict:
@@ -137,7 +141,7 @@ def fly_chunk(job: ChunkJob) -> list[dict]:
     if _STOPPED:
         raise RuntimeError(f"worker stopped: {_STOPPED[0]}")
     model = _model(job.model)
-    fmus = worker_fmus(job.dist)
+    fmus = worker_fmus(job.dist, job.backend)
     rows: list[dict] = []
     try:
         with terminate_on_signals():  # a no-op in a Dask worker's thread

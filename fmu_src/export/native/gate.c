@@ -125,7 +125,8 @@ void matvec3_numpy(double R[3][3], const double v[3], double out[3])
 static void take(MeasurementGate *gate, double t, const double *x, double R[3][3], const double *v_n, int trusted)
 {
     memcpy(gate->ref_x, x, sizeof gate->ref_x);
-    memcpy(gate->ref_R, R, sizeof gate->ref_R);
+    for (int i = 0; i < 3; ++i) /* (a memcpy of the decayed R[3][3] is a false -Wstringop-overflow at -O3) */
+        for (int j = 0; j < 3; ++j) gate->ref_R[i][j] = R[i][j];
     memcpy(gate->ref_v_n, v_n, sizeof gate->ref_v_n);
     gate->has_ref = 1;
     gate->ref_t = t;
