@@ -212,6 +212,32 @@ def test_equal_velocities_have_no_cpa_and_say_so() -> None:
         encounter_scenario(sample_encounter(model, 1, 0))
 
 
+def test_a_draw_without_a_cpa_is_drawn_again_from_its_own_stream() -> None:
+    # Encounter 563 of seed 1: its first intruder (vertical class) was drawn on the ownship's course at
+    # 75.6 m/s, 0.87 m/s of horizontal closure in the wind: no CPA. It is drawn again from [1, 563, 0, 1].
+    enc = sample_encounter(DEFAULT_MODEL, 1, 563)
+    raw = np.random.Generator(np.random.PCG64(np.random.SeedSequence([1, 563, 0]))).random(len(PARTICIPANT_FIELDS))
+    again = np.random.Generator(np.random.PCG64(np.random.SeedSequence([1, 563, 0, 1]))).random(len(PARTICIPANT_FIELDS))
+    p = enc.participants[0]
+    assert p.subclass == "vertical"
+    assert p.time_to_cpa == pytest.approx(stats.uniform(30, 20).ppf(again[PARTICIPANT_FIELDS.index("time_to_cpa")]))
+    assert p.time_to_cpa != pytest.approx(stats.uniform(30, 20).ppf(raw[PARTICIPANT_FIELDS.index("time_to_cpa")]))
+    u = (participant_velocity(enc, p) - ownship_velocity(enc))[:2]
+    assert np.hypot(*u) >= 1.0
+    encounter_scenario(enc)  # flyable now
+    # the other participants keep their first draw: every field from [1, 563, j]
+    for j in (1, 2):
+        u = np.random.Generator(np.random.PCG64(np.random.SeedSequence([1, 563, j]))).random(len(PARTICIPANT_FIELDS))
+        want = stats.uniform(-500, 1000).ppf(u[PARTICIPANT_FIELDS.index("horizontal_miss")])
+        assert enc.participants[j].horizontal_miss == pytest.approx(want, abs=1e-9)
+    # and over 1,000 encounters every moving participant has a CPA
+    for i in range(1000):
+        e = sample_encounter(DEFAULT_MODEL, 1, i)
+        for q in e.participants:
+            if q.kind != "obstacle":
+                assert np.hypot(*(participant_velocity(e, q) - ownship_velocity(e))[:2]) >= 1.0, (i, q)
+
+
 def test_clopper_pearson_matches_scipy_exact_interval() -> None:
     for x, n in [(0, 10), (1, 10), (3, 100), (50, 100), (100, 100), (7, 2000)]:
         ci = stats.binomtest(x, n).proportion_ci(confidence_level=0.95, method="exact")

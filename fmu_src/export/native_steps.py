@@ -61,8 +61,10 @@ NATIVE_HOST_MODES = ("auto", "require", "off")
 #: FMI 2.0 platform folder of the Linux x86-64 binary (the one pythonfmu ships).
 LINUX_PLATFORM = "linux64"
 
-#: Seconds the C compiler may take for the proxy.
-COMPILE_TIMEOUT = 120.0
+#: Seconds the C compiler may take for the proxy (and, in :mod:`.native_build`, for a native FMU: the
+#: controller with OSQP's generated solver takes about 10 s at -O3 on an idle core, minutes on a machine
+#: whose cores are shared ten ways; the bound only stops a compiler that hangs).
+COMPILE_TIMEOUT = 600.0
 
 
 def _c_string(text: str) -> str:

@@ -8,6 +8,12 @@ field's inverse CDF (:mod:`.distributions`). So an encounter depends on nothing 
 ``(s, i)`` and the model: not on the order in which encounters are drawn, the worker, the
 machine, or how many encounters come before it; and changing one field's distribution leaves
 every other field's values as they were.
+
+A participant whose draw has no closest point of approach (a horizontal relative velocity below
+:data:`orchestrator.montecarlo.construct.MIN_RELATIVE_SPEED`, for example a vertical-class
+intruder on the ownship's course at its speed) is drawn again from ``default_rng([s, i, j, r])``,
+r = 1, 2, ... (at most :data:`MAX_REDRAWS`): the model is conditioned on a defined CPA, and every
+other participant keeps its draw.
 """
 
 from __future__ import annotations
@@ -46,6 +52,8 @@ PARTICIPANT_FIELDS = (
 MAX_PARTICIPANTS = 16
 #: The largest seed and index (64-bit unsigned words of the seed sequence).
 MAX_SEED = 2**63 - 1
+#: Draws of a participant with no CPA (see the module docstring) before the last one is kept.
+MAX_REDRAWS = 100
 
 
 @dataclass(frozen=True)
@@ -225,5 +233,23 @@ def sample_encounter(model: EncounterModel, seed: int, index: int) -> Encounter:
             w = dict(zip(g.options, g.weights))
             hc = (w.get("head_on", 0.0), w.get("crossing", 0.0))
             sub = Choice(("head_on", "crossing"), hc if sum(hc) > 0 else (1.0, 1.0)).value(u[0])
-        participants.append(_participant(model, u, kind, sub))
+        part = _participant(model, u, kind, sub)
+        for r in range(1, MAX_REDRAWS + 1):
+            if _has_cpa(Encounter(seed, index, cls, wind, wind_from, (), model.tail_time), part):
+                break
+            part = _participant(model, _uniforms([seed, index, j, r], len(PARTICIPANT_FIELDS)), kind, sub)
+        participants.append(part)
     return Encounter(seed, index, cls, wind, wind_from, tuple(participants), model.tail_time)
+
+
+def _has_cpa(enc: Encounter, p: Participant) -> bool:
+    """The participant's horizontal velocity relative to the ownship defines a CPA (towers always do)."""
+    from orchestrator.montecarlo.construct import MIN_RELATIVE_SPEED, ownship_velocity, participant_velocity
+
+    if p.kind == "obstacle":
+        return True
+    try:
+        u = (participant_velocity(enc, p) - ownship_velocity(enc))[:2]
+    except ValueError:  # no ground speed in this wind: the construction says so, not the sampler
+        return True
+    return bool(np.hypot(*u) >= MIN_RELATIVE_SPEED)
