@@ -1185,6 +1185,7 @@ def test_daa_constants_are_the_pythons(lib) -> None:
     """daa.h's constants and codes, and the controller's generated DAA settings, equal the Python's."""
     from fmu_src.export.native_build import _daa_constants
     from fmu_src.mpc import bands as bands_mod
+    from fmu_src.mpc import resolution as res_mod
     from fmu_src.mpc.encounter import EncounterClass, OwnshipRole
     from fmu_src.mpc.resolution import ResolutionKind
     from fmu_src.mpc.slots import MAX_OBSTACLES
@@ -1192,6 +1193,7 @@ def test_daa_constants_are_the_pythons(lib) -> None:
     d = _defines()
     assert float(d["DAA_TRAFFIC_SPEED_MIN"]) == daa_mod.TRAFFIC_SPEED_MIN
     assert float(d["DAA_A_MIN"]) == bands_mod._A_MIN and float(d["DAA_VZ_MIN"]) == bands_mod._VZ_MIN
+    assert float(d["DAA_RECOVERY_TIE"]) == res_mod.RECOVERY_TIE
     assert int(d["DAA_MAX_INTRUDERS"]) == MAX_OBSTACLES
     text = (NATIVE / "daa.h").read_text()
     for enum, prefix in ((ResolutionKind, "KIND"), (EncounterClass, "CLASS"), (OwnshipRole, "ROLE")):

@@ -180,6 +180,11 @@ def performance_from_limits(
     )
 
 
+#: Recovery candidates whose regain times differ by at most this (s), and then whose changes differ by at most
+#: this many grid steps, tie (:func:`_recovery_choice`): far above the last-bit differences of two summation
+#: orders (about 1e-12 s), far below a difference that matters (the 0.1 s sample).
+RECOVERY_TIE = 1e-6
+
 _STATE_FIELDS = ("active", "kind", "sense", "value", "clearing", "clear_since")
 
 
@@ -624,7 +629,11 @@ def _recovery_choice(
     Leaving the kind and sense ``held`` costs :attr:`ResolutionSettings.recovery_hysteresis` seconds
     (noise alone must not flip the side), and so does a candidate that breaks a rule of the air
     (``broken``: one boolean array per kind, track, vertical speed, ground speed). Ties go to the smaller
-    change, measured in grid steps, and to the kind earlier in the priority.
+    change, measured in grid steps, then to the kind earlier in the priority and the candidate earlier in its
+    band. Regain times within :data:`RECOVERY_TIE` seconds of the soonest, and then changes within
+    :data:`RECOVERY_TIE` grid steps of the smallest, are ties: candidates that regain well clear at the same
+    moment (a vertical violation that ends alike for every track and speed) differ only in their last bits,
+    which another summation order (the native build's) flips.
     """
     by_kind = {
         ResolutionKind.HEADING: (trk, d_trk, 2.0 * math.pi / settings.bands.n_tracks, broken[0]),
@@ -632,7 +641,7 @@ def _recovery_choice(
         ResolutionKind.SPEED: (gsb, d_gs, settings.bands.gs_step, broken[2]),
     }
     keys, refs = [], []
-    for rank, kind in enumerate(settings.priority):
+    for kind in settings.priority:
         band, delta, step, bad = by_kind[ResolutionKind(kind)]
         ok = band.feasible.copy()
         if kind == ResolutionKind.HEADING:
@@ -641,12 +650,15 @@ def _recovery_choice(
         sense = np.sign(-delta[idx] if kind == ResolutionKind.VERTICAL else delta[idx])
         switch = (int(kind) != held[0]) | (sense != held[1]) if held[0] else np.zeros(idx.size, bool)
         t = band.t_regain[idx] + settings.recovery_hysteresis * (np.asarray(switch, float) + bad[idx])
-        keys.append(np.stack([band.nmac[idx], t, np.abs(delta[idx]) / step, np.full(idx.size, rank)]))
+        keys.append(np.stack([band.nmac[idx], t, np.abs(delta[idx]) / step]))
         refs.append(np.stack([np.full(idx.size, int(kind)), idx]))
     key, ref = np.concatenate(keys, axis=1), np.concatenate(refs, axis=1)
     if key.shape[1] == 0:  # nothing feasible at all: hold the mission's track
         return int(ResolutionKind.HEADING), 0
-    best = np.lexsort(key[::-1])[0]  # the first row of the key is the primary one
+    sel = key[0] == key[0].min()  # without an NMAC, if any
+    for row in (1, 2):  # the soonest regain, then the smallest change, each within the tie tolerance
+        sel &= key[row] <= key[row][sel].min() + RECOVERY_TIE
+    best = int(np.argmax(sel))  # the first of the ties: in the priority's order, then the band's
     return int(ref[0, best]), int(ref[1, best])
 
 

@@ -716,42 +716,58 @@ static int try_kind(const Ctx *x, const ResState *st, int kind, int rules_apply,
     return 0;
 }
 
-/* _recovery_choice: (kind, index within its band); a candidate that breaks a rule of the air (a left turn
-   with must_right, a track ahead of a converging intruder on our right (bo[j] == 0), a descent when
-   overtaken) costs recovery_hysteresis seconds, like leaving the held kind and sense. */
+/* _recovery_choice's key of candidate j of the kind of priority rank `rank` (nmac, regain time with the
+   hysteresis charges, change in grid steps); 0 when it is no candidate (infeasible, or a track change beyond
+   the limit). A candidate that breaks a rule of the air (a left turn with must_right, a track ahead of a
+   converging intruder on our right (bo[j] == 0), a descent when overtaken) costs recovery_hysteresis seconds,
+   like leaving the held kind and sense. */
+static int recovery_key(const Ctx *x, int rank, int j, int held_kind, int held_sense, int must_right, int overtaken,
+                        const int *bo, double key[3])
+{
+    const DaaConfig *c = x->c;
+    const Bands *b = x->b;
+    int kind = c->priority[rank], i = b->start[kind - 1] + j;
+    double step = kind == DAA_KIND_HEADING ? 2.0 * PI / c->n_tracks : (kind == DAA_KIND_VERTICAL ? c->vs_step : c->gs_step);
+    /* d_trk, d_vs, d_gs: the vertical's delta here is d_vs (the stored one is -d_vs) */
+    double dlt = kind == DAA_KIND_VERTICAL ? -x->delta[i] : x->delta[i];
+    int ok = b->feasible[i];
+    if (kind == DAA_KIND_HEADING) ok = ok && fabs(dlt) <= c->max_track_change + 1e-9;
+    if (!ok) return 0;
+    double sense = np_sign(kind == DAA_KIND_VERTICAL ? -dlt : dlt);
+    int sw = held_kind ? (kind != held_kind || sense != (double)held_sense) : 0;
+    int bad = kind == DAA_KIND_HEADING ? ((must_right && dlt < 0.0) || (bo && !bo[j]))
+                                       : (kind == DAA_KIND_VERTICAL ? (overtaken && dlt > 0.0) : 0);
+    key[0] = (double)b->nmac[i];
+    key[1] = b->t_regain[i] + c->recovery_hysteresis * ((double)sw + (double)bad);
+    key[2] = fabs(dlt) / step;
+    return 1;
+}
+
+/* _recovery_choice: (kind, index within its band). The fewest NMACs, then the soonest regain and then the
+   smallest change, each within DAA_RECOVERY_TIE of the best; the first of the ties in the priority's order,
+   then the band's. Four passes over the candidates: the best NMAC flag, the best time, the best change,
+   the first one within all three. */
 static void recovery_choice(const Ctx *x, int held_kind, int held_sense, int must_right, int overtaken,
                             const int *bo, int *kind_out, int *i_out)
 {
     const DaaConfig *c = x->c;
     const Bands *b = x->b;
-    double best[4];
-    int found = 0;
+    double best[3] = {INFINITY, INFINITY, INFINITY}, key[3];
     *kind_out = DAA_KIND_HEADING, *i_out = 0;
-    for (int rank = 0; rank < c->n_priority; ++rank) {
-        int kind = c->priority[rank], k = kind - 1;
-        double step = kind == DAA_KIND_HEADING ? 2.0 * PI / c->n_tracks : (kind == DAA_KIND_VERTICAL ? c->vs_step : c->gs_step);
-        for (int j = 0; j < b->count[k]; ++j) {
-            int i = b->start[k] + j;
-            /* d_trk, d_vs, d_gs: the vertical's delta here is d_vs (the stored one is -d_vs) */
-            double dlt = kind == DAA_KIND_VERTICAL ? -x->delta[i] : x->delta[i];
-            int ok = b->feasible[i];
-            if (kind == DAA_KIND_HEADING) ok = ok && fabs(dlt) <= c->max_track_change + 1e-9;
-            if (!ok) continue;
-            double sense = np_sign(kind == DAA_KIND_VERTICAL ? -dlt : dlt);
-            int sw = held_kind ? (kind != held_kind || sense != (double)held_sense) : 0;
-            int bad = kind == DAA_KIND_HEADING ? ((must_right && dlt < 0.0) || (bo && !bo[j]))
-                                               : (kind == DAA_KIND_VERTICAL ? (overtaken && dlt > 0.0) : 0);
-            double key[4] = {(double)b->nmac[i], b->t_regain[i] + c->recovery_hysteresis * ((double)sw + (double)bad),
-                             fabs(dlt) / step, (double)rank};
-            int better = !found;
-            for (int q = 0; q < 4 && !better; ++q) {
-                if (key[q] < best[q]) better = 1;
-                else if (key[q] > best[q]) break;
-            }
-            if (better) {
-                memcpy(best, key, sizeof best);
-                *kind_out = kind, *i_out = j;
-                found = 1;
+    for (int pass = 0; pass < 4; ++pass) {
+        for (int rank = 0; rank < c->n_priority; ++rank) {
+            int kind = c->priority[rank];
+            for (int j = 0; j < b->count[kind - 1]; ++j) {
+                if (!recovery_key(x, rank, j, held_kind, held_sense, must_right, overtaken, bo, key)) continue;
+                if (key[0] != best[0] && pass > 0) continue;
+                if (pass > 1 && !(key[1] <= best[1] + DAA_RECOVERY_TIE)) continue;
+                if (pass > 2 && !(key[2] <= best[2] + DAA_RECOVERY_TIE)) continue;
+                if (pass < 3) {
+                    if (key[pass] < best[pass]) best[pass] = key[pass]; /* np.min */
+                } else {
+                    *kind_out = kind, *i_out = j;
+                    return;
+                }
             }
         }
     }

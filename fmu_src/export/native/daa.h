@@ -19,6 +19,8 @@
 /* fmu_src/mpc/bands.py _A_MIN, (m/s)^2, and _VZ_MIN, m/s: relative motions taken as zero. */
 #define DAA_A_MIN 1e-12
 #define DAA_VZ_MIN 1e-9
+/* fmu_src/mpc/resolution.py RECOVERY_TIE: recovery regain times (s) and changes (grid steps) this close tie. */
+#define DAA_RECOVERY_TIE 1e-6
 /* The most intruders one sample takes (fmu_src/mpc/slots.py MAX_OBSTACLES). */
 #define DAA_MAX_INTRUDERS 8
 /* Bytes of the stage's message (a skipped sample names every intruder's position). */
