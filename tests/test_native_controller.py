@@ -48,16 +48,17 @@ DEFAULT_STOP = 80.0
 INPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "input")]
 
 
-def _load_b1():  # noqa: ANN202 - the module benchmarks/b1.py (benchmarks/ is no package)
+def _load_benchmark(name: str):  # noqa: ANN202 - the module benchmarks/NAME.py (benchmarks/ is no package)
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("b1", Path(__file__).resolve().parents[1] / "benchmarks" / "b1.py")
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-b1 = _load_b1()
+b1 = _load_benchmark("b1")
 OUTPUTS = [v.name for v in by_causality(CONTROLLER_VARIABLES, "output")]
 TYPES = {v.name: v.type for v in CONTROLLER_VARIABLES}
 
@@ -671,3 +672,40 @@ def test_well_clear_encounters_fly_as_the_python_controller(
     assert set(np.unique(a_nat.signal("status")[1:])) <= {0.0, 1.0}
     pairs = [p for p in run_metrics(nat)["pairs"] if p["kind"] == "intruder"]
     assert pairs and all(not p["loss_of_separation"] and p["min_keepout_excess"] >= 0.0 for p in pairs), pairs
+
+
+#: The two builds' positions in the Monte Carlo encounter of test_monte_carlo_recovery_tie_flies_as_python stay
+#: within this, m (measured: 7.4e-6 m; the QP's sums in BLAS order, grown through the samples where OSQP stops
+#: at its iteration limit; 12.8 m before the recovery's tie rule).
+MC_TIE_TOLERANCE = 1e-3
+
+
+def test_monte_carlo_recovery_tie_flies_as_python(fmus: dict[str, Path], native: dict[str, Path]) -> None:
+    """The Monte Carlo encounter where the two builds parted (benchmarks/native_agreement.py ISSUE_MODEL, seed 9,
+    index 3: a crossing intruder that turns toward us, 8 m/s of wind): at t = 1.5 s well clear is lost and the
+    recovery's candidates tie (tests/test_native_stages.py test_daa_recovery_tie_of_the_monte_carlo_encounter_is_
+    decided_alike). The pythonfmu and the native controller, each flying the native plant through the master:
+    the same resolution (the mission's track) at that sample, the same DAA kind, class, role and status series,
+    the trajectories within MC_TIE_TOLERANCE; and the outcome: no NMAC, at least 140 m of separation (measured
+    149.3 m against a 46 m miss unequipped), every sample solved or on the shifted plan."""
+    from orchestrator.montecarlo.construct import encounter_scenario
+    from orchestrator.montecarlo.model import parse_model
+    from orchestrator.montecarlo.sampler import sample_encounter
+
+    agreement = _load_benchmark("native_agreement")
+    sc = encounter_scenario(sample_encounter(parse_model(agreement.ISSUE_MODEL), 9, 3))
+    py = run(sc, fmus["controller"], native["plant"], progress=False)
+    nat = run(sc, native["controller"], native["plant"], progress=False)
+    gap = max(float(np.max(np.linalg.norm(a - b, axis=1))) for a, b in zip(_positions(py), _positions(nat)))
+    print(f"Monte Carlo seed 9 index 3: largest position difference {gap:.3g} m")
+    assert gap <= MC_TIE_TOLERANCE
+    for a_py, a_nat in zip(py.aircraft, nat.aircraft):
+        for signal in DAA_SERIES:
+            assert np.array_equal(a_py.signal(signal), a_nat.signal(signal)), (a_py.name, signal)
+    own_py, own = py.aircraft[0], nat.aircraft[0]
+    k = int(np.argmin(np.abs(nat.time - 1.6)))  # the outputs of the sample at t = 1.5 s
+    assert own.signal("daa_kind")[k - 1] == 2.0 and own.signal("daa_kind")[k] == 1.0  # vertical -> heading
+    assert abs(own.signal("heading_ref")[k] - own_py.signal("heading_ref")[k]) <= 1e-9
+    pairs = [p for p in run_metrics(nat)["pairs"] if {p["a"], p["b"]} == {"own", "intruder1"}]
+    assert len(pairs) == 1 and not pairs[0]["nmac"] and pairs[0]["min_separation"] >= 140.0, pairs
+    assert set(np.unique(own.signal("status")[1:])) <= {0.0, 1.0, 2.0}

@@ -1410,3 +1410,74 @@ def test_daa_stage_with_other_layer_settings(lib, variant: dict) -> None:
             seen.add(want.kind)
     allowed = {0, *variant.get("priority", (1, 2, 3))}
     assert seen <= allowed and len(seen) >= 2, seen
+
+
+#: The DAA stage's inputs at t = 1.5 s of the Monte Carlo encounter where the two builds parted (issue 15:
+#: benchmarks/native_agreement.py ISSUE_MODEL, seed 9, index 3; a crossing intruder that manoeuvres, 8 m/s of
+#: wind), recorded from the pythonfmu run: the ownship climbs out of its vertical resolution, well clear is lost.
+MC_TIE_SAMPLE = {
+    "t": 1.5,
+    "v_n": [81.84597233481706, 6.573727576617924, -6.989980529199551],
+    "psi": -0.0042456212736190786,
+    "psi_cmd": -0.08938432768872584,
+    "z_target": -1000.0,
+    "p_n_z": -1005.3314934513808,
+    "p": [[49.417307475596445, -306.81415182561386, 11.32029871049383]],
+    "v": [[62.7306858393523, 53.451929088219146, 3.611179744196197]],
+    "wind": [7.580660385951581, 2.5560884399535997, 0.0],
+    "state": {"layer": [1.0, 2.0, 1.0, -6.5, 0.0, 0.0], "held": [3, 1]},
+}
+
+
+def _mc_tie_step(lib, eps: float, rng, monkeypatch=None):
+    """The sample of MC_TIE_SAMPLE, its inputs scaled by (1 + eps N(0, 1)) each, through the Python stage and
+    the C stage (both from the recorded state): (Python's DaaCommands, C's, the Python Resolution)."""
+    from fmu_src.mpc import resolution as res_mod
+
+    s = MC_TIE_SAMPLE
+
+    def f(a):
+        return np.asarray(a, float) * (1.0 + eps * rng.standard_normal(np.shape(a)))
+
+    args = (s["t"], f(s["v_n"]), float(f(s["psi"])), float(f(s["psi_cmd"])), s["z_target"], float(f(s["p_n_z"])))
+    obs = _obstacles(f(s["p"]), f(s["v"]))
+    wind = f(s["wind"])
+    py = _daa_stage()
+    py.set_state(s["state"])
+    c = CDaa(lib, py)
+    assert c.set_state(daa_state_array(py.get_state())) == (0, "")
+    seen = []
+    if monkeypatch is not None:
+        resolve = res_mod.resolve
+        monkeypatch.setattr(res_mod, "resolve", lambda *a: seen.append(resolve(*a)) or seen[-1])
+    want = py.step(*args, obs, wind)
+    got = c.step(*args, obs, wind)
+    _compare_daa(got, want, eps)
+    assert same_bits(c.state(), daa_state_array(py.get_state())), eps
+    assert (got.psi_cmd, got.z_target) == (want.psi_cmd, want.z_target)  # bit-identical
+    return want, got, (seen[0][0] if seen else None)
+
+
+def test_daa_recovery_tie_of_the_monte_carlo_encounter_is_decided_alike(lib, monkeypatch) -> None:
+    """The sample where the native and the pythonfmu controller parted (MC_TIE_SAMPLE): well clear is lost and
+    the recovery runs, and every feasible track and speed candidate regains well clear at the same moment (the
+    vertical violation ends alike for all of them): their regain times lie within 1e-12 s of each other, so only
+    the last bits decided, and a 1e-15 relative change of the inputs picked 12 different candidates in 100.
+    With the tie rule (resolution.RECOVERY_TIE) the recovery takes the smallest change among the ties, the
+    mission's own track (the zero change of the first kind in the priority); C and Python are bit-identical on
+    the sample and on 30 copies perturbed by 1e-13 to 1e-10 relative, and every copy takes that candidate."""
+    from fmu_src.mpc.resolution import ResolutionKind
+
+    rng = np.random.default_rng(15)
+    want, _, res = _mc_tie_step(lib, 0.0, rng, monkeypatch)
+    trk, gsb = res.bands.track, res.bands.ground_speed
+    assert res.recovery and res.conflict and res.time_to_lowc == 0.0 and res.kind == ResolutionKind.HEADING
+    for band in (trk, gsb):  # the tie: one regain time for every feasible candidate of the two bands
+        t = band.t_regain[band.feasible]
+        assert t.size >= 50 and 0.0 < t.min() and t.max() - t.min() <= 1e-12, (t.min(), t.max())
+    assert res.track_ref == pytest.approx(float(trk.values[0]), abs=1e-15)  # the mission's track
+    assert want.kind == ResolutionKind.HEADING and want.psi_cmd == res.heading_ref
+    for k in range(30):
+        eps = [1e-13, 1e-12, 1e-11, 1e-10][k % 4]
+        other, _, _ = _mc_tie_step(lib, eps, rng)
+        assert other.kind == want.kind and abs(other.psi_cmd - want.psi_cmd) <= 1e-7, (k, eps, other.psi_cmd)

@@ -14,7 +14,7 @@ import pytest
 
 from fmu_src.fmi.config import controller_config
 from fmu_src.mpc import well_clear as wc
-from fmu_src.mpc.bands import BandSettings, compute_bands, horizontal_cpa, lowc_window, nmac_window
+from fmu_src.mpc.bands import Band, BandSettings, compute_bands, horizontal_cpa, lowc_window, nmac_window
 from fmu_src.mpc.encounter import EncounterClass as C
 from fmu_src.mpc.encounter import OwnshipRole as R
 from fmu_src.mpc.resolution import (
@@ -795,3 +795,56 @@ def test_no_intruders_no_conflict() -> None:
     assert res.encounter_class == C.NO_CONFLICT and res.ownship_role == R.NONE and res.critical_intruder == -1
     assert res.bands.track.free[res.bands.track.feasible].all() and not state.active
     assert all(np.isfinite(x) for x in res.outputs().values())
+
+
+def _band(values, t_regain, feasible=None) -> Band:
+    """A band of candidate ``values`` with the regain times ``t_regain`` (s), every one feasible, none an NMAC."""
+    v = np.asarray(values, float)
+    n = len(v)
+    ok = np.ones(n, bool) if feasible is None else np.asarray(feasible, bool)
+    z = np.zeros((n, 3))
+    return Band(v, ok, np.zeros(n), np.asarray(t_regain, float), np.zeros(n, bool), np.zeros(n), np.zeros((n, 1)), z, z)
+
+
+def test_recovery_ties_within_the_tolerance_go_to_the_smallest_change_then_the_priority() -> None:
+    """The recovery's choice among regain times a few ulps apart is not decided by those bits: times within
+    RECOVERY_TIE (1e-6 s) of the soonest tie, and the smallest change among them wins, then the first kind in the
+    priority; a regain 2e-6 s sooner is sooner. Checked against the rule written out on each case (the
+    candidates' indices in the band: 0 the mission's value, then the grid)."""
+    from fmu_src.mpc.resolution import RECOVERY_TIE, _recovery_choice
+
+    st = ResolutionSettings()
+    step = 2.0 * math.pi / st.bands.n_tracks
+    trk_values = np.array([0.0, -2 * step, -step, 0.0, step, 2 * step])  # d_trk = the values (reference 0)
+    ulp = np.spacing(10.0)
+    vs_none = _band([0.0, 1.0], [0.0, 0.0], feasible=[False, False])
+    broken = (np.zeros(6, bool), np.zeros(2, bool), np.zeros(3, bool))
+
+    def choose(t_trk, t_gs, gs_values=(0.0, -1.0, 1.0)):
+        trk, gsb = _band(trk_values, t_trk), _band(gs_values, t_gs)
+        return _recovery_choice(trk, vs_none, gsb, trk.values, vs_none.values, gsb.values, st, (0, 0), broken)
+
+    H, S = int(ResolutionKind.HEADING), int(ResolutionKind.SPEED)
+    rng = np.random.default_rng(7)
+    for _ in range(50):  # the same moment, last bits at random: the mission's track (zero change, heading first)
+        t = 10.0 + ulp * rng.integers(-8, 9, 6)
+        assert choose(t, 10.0 + ulp * rng.integers(-8, 9, 3)) == (H, 0)
+    # a right turn of one step that is really sooner (beyond the tolerance), against ulps elsewhere
+    t = np.full(6, 10.0) + ulp
+    t[4] = 10.0 - 2.0 * RECOVERY_TIE
+    assert choose(t, np.full(3, 10.0)) == (H, 4)
+    # within the tolerance the smaller change wins over the sooner regain: one step left before two right
+    t = np.array([20.0, 20.0, 10.0 + 0.5 * RECOVERY_TIE, 20.0, 20.0, 10.0])
+    assert choose(t, np.full(3, 20.0)) == (H, 2)
+    # one step each side at the same moment (ulps apart): the first in the band, whichever bit is sooner
+    for sign in (1, -1):
+        t = np.array([20.0, 20.0, 10.0 + sign * ulp, 20.0, 10.0 - sign * ulp, 20.0])
+        assert choose(t, np.full(3, 20.0)) == (H, 2)
+    # a speed change of the same size (one grid step) ties with a one-step turn: the heading, first in priority
+    t = np.array([20.0, 20.0, 20.0, 20.0, 10.0 + ulp, 20.0])
+    assert choose(t, np.array([20.0, 10.0, 20.0])) == (H, 4)
+    # without an NMAC first: the heading candidates all enter the NMAC volume, so the slower speed is taken
+    trk = dataclasses.replace(_band(trk_values, np.full(6, 5.0)), nmac=np.ones(6, bool))
+    gsb = _band([0.0, -1.0, 1.0], [30.0, 9.0, 9.0 + ulp])
+    got = _recovery_choice(trk, vs_none, gsb, trk.values, vs_none.values, gsb.values, st, (0, 0), broken)
+    assert got == (S, 1)
