@@ -11,6 +11,8 @@ prints one markdown row per encounter:
   max(1, |a|)``; NaN equal to NaN), and that output;
 * whether the detect-and-avoid series ``daa_kind``, ``encounter_class``, ``ownship_role`` and the
   ``status`` series are equal at every sample;
+* how many samples of the pythonfmu run were not solved to OSQP's tolerance (``status`` not 0), where the
+  two builds' last-bit differences grow;
 
 then the distribution of the largest position differences. The FMUs are built into ``--dist`` (the
 pythonfmu ones) and ``--dist/native`` where missing or stale.
@@ -68,9 +70,10 @@ ISSUE_MODEL = {
 
 
 def compare(a, b) -> dict:  # noqa: ANN001 - two orchestrator.master.RunResult of one scenario
-    """The largest position difference, the first sample and output beyond :data:`RELATIVE`, and the
-    equality of the :data:`DISCRETE` series, over every aircraft."""
-    gap, first, first_name, equal = 0.0, None, "", True
+    """The largest position difference, the first sample and output beyond :data:`RELATIVE`, the equality of
+    the :data:`DISCRETE` series, over every aircraft; and the samples of ``a`` not solved to OSQP's tolerance
+    (``status`` other than 0: inaccurate, or the fallback chain), where small differences of the inputs grow."""
+    gap, first, first_name, equal, unsolved = 0.0, None, "", True, 0
     for ac_a, ac_b in zip(a.aircraft, b.aircraft, strict=True):
         p_a = np.stack([ac_a.signal(f"p_n_{c}") for c in "xyz"], axis=1)
         p_b = np.stack([ac_b.signal(f"p_n_{c}") for c in "xyz"], axis=1)
@@ -85,7 +88,8 @@ def compare(a, b) -> dict:  # noqa: ANN001 - two orchestrator.master.RunResult o
                 first, first_name = int(bad[0]), f"{ac_a.name}.{name}"
         for name in DISCRETE:
             equal &= bool(np.array_equal(ac_a.signal(name), ac_b.signal(name)))
-    return {"gap": gap, "first": first, "first_output": first_name, "discrete_equal": equal}
+        unsolved += int(np.sum(ac_a.signal("status")[1:] != 0.0))
+    return {"gap": gap, "first": first, "first_output": first_name, "discrete_equal": equal, "unsolved": unsolved}
 
 
 def encounters(seed: int, n: int, n_variant: int) -> list[tuple[str, object]]:
@@ -131,8 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     builds = {b: ensure_fmus(args.dist, quiet=True, backend=b) for b in ("python", "native")}
     print("| set | seed | index | class | wind m/s | manoeuvre | aircraft | max dp m | first sample > 1e-9 | "
-          "output | DAA/status equal |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "output | DAA/status equal | samples not solved |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     rows, t0 = [], time.perf_counter()
     for name, enc in encounters(args.seed, args.n, args.n_variant):
         res = {b: _fly(enc, f) for b, f in builds.items()}
@@ -146,7 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         errors = [r for r in res.values() if isinstance(r, str)]
         if errors:
-            row.update(error=errors[0], gap=math.nan, first=None, first_output="", discrete_equal=False, aircraft=0)
+            row.update(error=errors[0], gap=math.nan, first=None, first_output="", discrete_equal=False, aircraft=0,
+                       unsolved=0)  # fmt: skip
         else:
             row.update(compare(res["python"], res["native"]), aircraft=len(res["python"].aircraft))
         rows.append(row)
@@ -154,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"| {name} | {enc.seed} | {enc.index} | {enc.geometry_class} | {row['wind']:g} | "
             f"{'yes' if row['manoeuvre'] else 'no'} | {row['aircraft']} | {_fmt_gap(row['gap'])} | {first} | "
-            f"{row['first_output'] or '-'} | {'yes' if row['discrete_equal'] else 'NO'} |"
+            f"{row['first_output'] or '-'} | {'yes' if row['discrete_equal'] else 'NO'} | {row['unsolved']} |"
             + (f" error: {row['error']}" if "error" in row else ""),
             flush=True,
         )
@@ -164,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(rows)} encounters in {wall:.0f} s; largest position difference: {distribution(gaps)}")
     print(f"DAA kind/class/role and status series equal in {sum(r['discrete_equal'] for r in rows)} of {len(rows)}; "
           f"an output beyond 1e-9 relative in {sum(r['first'] is not None for r in rows)}")  # fmt: skip
+    far = [r for r in rows if r["gap"] > 1e-8]
+    print(f"{len(far)} beyond 1e-8 m, {sum(r['unsolved'] > 0 for r in far)} of them with samples not solved")
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0 if all(r["discrete_equal"] for r in rows) else 1
