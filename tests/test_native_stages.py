@@ -41,6 +41,7 @@ from fmu_src.mpc import gate as gate_mod
 from fmu_src.mpc import guidance as guid_mod
 from fmu_src.mpc import protection as prot_mod
 from fmu_src.mpc import settings as settings_mod
+from fmu_src.mpc import tracks as tracks_mod
 from fmu_src.mpc import wind as wind_mod
 from fmu_src.mpc.avoidance import Obstacles
 from fmu_src.mpc.kernels import find_c_compiler
@@ -1059,10 +1060,14 @@ def c_daa_config(stage: daa_mod.DaaStage) -> DaaConfig:
     return cfg
 
 
+#: Doubles of the C stage's state (daa.h DAA_STATE_LEN): the resolution's six, the held class (three), the tracks.
+DAA_STATE_LEN = 9 + tracks_mod.STATE_LEN
+
+
 def daa_state_array(s: dict) -> np.ndarray:
     """The Python stage's get_state() in the C layout (daa.h DAA_S_*)."""
     held = s["held"]
-    return np.array([*s["layer"], *([0.0, 0.0, 0.0] if held is None else [1.0, *held])], float)
+    return np.array([*s["layer"], *([0.0, 0.0, 0.0] if held is None else [1.0, *held]), *s["tracks"]], float)
 
 
 class CDaa:
@@ -1084,13 +1089,13 @@ class CDaa:
         return out
 
     def state(self) -> np.ndarray:
-        s = np.empty(9)
+        s = np.empty(DAA_STATE_LEN)
         self.lib.daa_get_state(self.buf, _ptr(s))
         return s
 
     def set_state(self, s) -> tuple[int, str]:
         msg = ctypes.create_string_buffer(MSG)
-        rc = self.lib.daa_set_state(self.buf, _ptr(_arr(s, 9)), msg, MSG)
+        rc = self.lib.daa_set_state(self.buf, _ptr(_arr(s, DAA_STATE_LEN)), msg, MSG)
         return rc, msg.value.decode()
 
 
@@ -1344,7 +1349,7 @@ def test_daa_stage_skips_non_finite_inputs_with_the_python_message(lib) -> None:
         got = c.step(1.5, v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
         _compare_daa(got, want, k)
         assert got.has_message and "detect and avoid skipped this sample" in got.message.decode(), k
-        assert same_bits(c.state(), np.zeros(9))
+        assert same_bits(c.state(), np.zeros(DAA_STATE_LEN))
         cases += 1
     assert cases == 40
 
@@ -1352,7 +1357,8 @@ def test_daa_stage_skips_non_finite_inputs_with_the_python_message(lib) -> None:
 def test_daa_state_round_trip_and_refusals(lib) -> None:
     """get_state / set_state round trip, and a bad state refused with the field, the value and what is allowed."""
     c = CDaa(lib, _daa_stage())
-    good = np.array([1.0, 1.0, -1.0, 0.7, 1.0, 12.5, 1.0, 2.0, 2.0])
+    good = np.zeros(DAA_STATE_LEN)
+    good[:9] = [1.0, 1.0, -1.0, 0.7, 1.0, 12.5, 1.0, 2.0, 2.0]
     assert c.set_state(good) == (0, "") and same_bits(c.state(), good)
     for i, value, text in [
         (0, 0.5, "detect and avoid active = 0.5: allowed the integers 0 .. 1"),

@@ -827,3 +827,51 @@ def _recovery_terms(viol, t0, hi1, a_k, viol2, tc, hi2, nmac_win, offsets, path,
     nmac_path = np.minimum.reduceat(n1, offsets, axis=0)[path] if n_i else np.zeros((n_c, 0))
     nmac = (nmac_path <= tc) | (n_lo2 <= n_hi2)
     return np.maximum(last.max(axis=1, initial=0.0), 0.0), nmac.any(axis=1)
+
+
+def lowc_turning(
+    rel_p: np.ndarray,
+    v_intr_n: np.ndarray,
+    turn_rate: np.ndarray,
+    v_own_n: np.ndarray,
+    cfg: BandSettings = BandSettings(),
+) -> np.ndarray:
+    """First loss of well clear within the look-ahead of a straight-flying ownship against intruders that
+    keep turning at constant rates (their track rates), shape (I,), s; ``inf`` if none.
+
+    Each intruder flies a circle over the ground at its present horizontal speed ``V`` and rate
+    ``omega``: ``p(t) = p + (V / omega) [sin(chi + omega t) - sin chi, cos chi - cos(chi + omega t)]``,
+    its vertical speed held. The relative path is cut into chords of :attr:`BandSettings.piece_dt`, each a
+    straight relative line (:func:`lowc_window`), as the ownship's turns of the bands are.
+
+    Parameters
+    ----------
+    rel_p : numpy.ndarray, shape (I, 3)
+        The intruders' positions relative to the ownship, NED, m.
+    v_intr_n : numpy.ndarray, shape (I, 3)
+        Their ground velocities, NED, m/s.
+    turn_rate : numpy.ndarray, shape (I,)
+        Their track rates, rad/s, each non-zero (positive: turning right, clockwise seen from above).
+    v_own_n : numpy.ndarray, shape (3,)
+        The ownship's ground velocity, held, NED, m/s.
+    cfg : BandSettings
+    """
+    rel_p = np.asarray(rel_p, float).reshape(-1, 3)
+    v_i = np.asarray(v_intr_n, float).reshape(-1, 3)
+    w = np.asarray(turn_rate, float).reshape(-1)
+    vo = np.asarray(v_own_n, float).reshape(3)
+    T, dt = cfg.look_ahead, cfg.piece_dt
+    n = max(math.ceil(T / dt - 1e-9), 1)
+    t = np.minimum(dt * np.arange(n + 1, dtype=float), T)[:, None]  # (K + 1, 1) the chords' ends
+    chi = np.arctan2(v_i[:, 1], v_i[:, 0])
+    k = np.hypot(v_i[:, 0], v_i[:, 1]) / w  # the signed turn radius, m
+    psi = chi + w * t
+    s = np.empty((n + 1, len(w), 3))
+    s[..., 0] = rel_p[:, 0] + k * (np.sin(psi) - np.sin(chi)) - vo[0] * t
+    s[..., 1] = rel_p[:, 1] + k * (np.cos(chi) - np.cos(psi)) - vo[1] * t
+    s[..., 2] = rel_p[:, 2] + (v_i[:, 2] - vo[2]) * t
+    dur = t[1:] - t[:-1]  # (K, 1)
+    v = (s[1:] - s[:-1]) * (1.0 / dur)[..., None]
+    lo, hi = _windows(s[:-1], v, dur, cfg.volume)
+    first = np.where(lo <= hi, t[:-1] + lo, np.inf)
+    return first.min(axis=0, initial=np.inf)

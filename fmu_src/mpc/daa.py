@@ -37,6 +37,7 @@ from fmu_src.mpc.resolution import (
     performance_from_limits,
 )
 from fmu_src.mpc.settings import DaaSettings, Limits
+from fmu_src.mpc.tracks import TrafficTracks
 from fmu_src.mpc.well_clear import WellClearVolume
 
 #: A sphere slot moving faster than this is traffic, m/s.
@@ -113,6 +114,7 @@ class DaaStage:
             ResolutionSettings(bands=BandSettings(look_ahead=settings.look_ahead, volume=volume)),
         )
         self._held: tuple[int, int] | None = None  # (class, role) of the conflict in progress
+        self.tracks = TrafficTracks()  # the traffic of the last sample, with its track rates
 
     def step(
         self,
@@ -156,11 +158,28 @@ class DaaStage:
         track_ref = psi_cmd - (psi - chi)
         p_own = np.array([0.0, 0.0, p_n_z])
         p_intr = obs.p[idx] + np.array([0.0, 0.0, p_n_z])
+        # The same aircraft over the samples (the slot order is the host's), for their track rates and
+        # course changes; kept only when the layer takes the sample (a non-finite input is its to name).
+        tracks, rates, changes = self.tracks, None, None
+        if np.isfinite(obs.p[idx]).all() and np.isfinite(obs.v[idx]).all() and np.isfinite(v_n).all():
+            tracks = self.tracks.update(t, obs.p[idx], obs.v[idx], v_n)
+            rates, changes = tracks.turn_rates(), tracks.course_changes()
         try:
-            res = self.layer.step(t, p_own, v_n, p_intr, obs.v[idx], wind_n, track_ref=track_ref)
+            res = self.layer.step(
+                t,
+                p_own,
+                v_n,
+                p_intr,
+                obs.v[idx],
+                wind_n,
+                track_ref=track_ref,
+                turn_rate_intr=rates,
+                course_change_intr=changes,
+            )
         except ValueError as exc:  # a non-finite input: fly the mission, never raise in the FMU
             out.messages.append(f"t = {t:.3f} s: detect and avoid skipped this sample: {exc}")
             return out
+        self.tracks = tracks
         return self._apply(res, out)
 
     def _apply(self, res: Resolution, out: DaaCommands) -> DaaCommands:
@@ -183,16 +202,23 @@ class DaaStage:
         return out
 
     def get_state(self) -> dict:
-        """Hidden state (the resolution's hysteresis, the held class and role), JSON-serialisable."""
-        return {"layer": self.layer.get_state(), "held": None if self._held is None else list(self._held)}
+        """Hidden state (the resolution's hysteresis, the held class and role, the traffic tracks),
+        JSON-serialisable."""
+        return {
+            "layer": self.layer.get_state(),
+            "held": None if self._held is None else list(self._held),
+            "tracks": self.tracks.get_state(),
+        }
 
     def set_state(self, s: dict) -> None:
         """Restore :meth:`get_state`."""
         self.layer.set_state(s["layer"])
         held = s["held"]
         self._held = None if held is None else (int(EncounterClass(held[0])), int(OwnshipRole(held[1])))
+        self.tracks.set_state(s["tracks"])
 
     def reset(self) -> None:
         """Forget the resolution in progress."""
         self.layer.reset()
         self._held = None
+        self.tracks.reset()

@@ -47,7 +47,17 @@ from enum import IntEnum
 
 import numpy as np
 
-from fmu_src.mpc.bands import Band, Bands, BandSettings, OwnshipNow, OwnshipPerformance, compute_bands, crosses_ahead
+from fmu_src.mpc.bands import (
+    Band,
+    Bands,
+    BandSettings,
+    OwnshipNow,
+    OwnshipPerformance,
+    compute_bands,
+    crosses_ahead,
+    horizontal_cpa,
+    lowc_turning,
+)
 from fmu_src.mpc.encounter import RULES_OF_THE_AIR, EncounterClass, OwnshipRole, RulesOfTheAir, geometry_class, role
 from fmu_src.mpc.settings import Limits
 from fmu_src.mpc.well_clear import horizontal_miss_distance, time_to_horizontal_cpa
@@ -61,6 +71,11 @@ __all__ = [
     "performance_from_limits",
     "resolve",
 ]
+
+
+#: A stand-on aircraft takes an intruder whose course has changed this much since first seen as giving way
+#: (when its straight line passes on the side the rule asks), rad.
+GAVE_WAY_COURSE_CHANGE = math.radians(10.0)
 
 
 class ResolutionKind(IntEnum):
@@ -382,6 +397,8 @@ def resolve(
     track_ref: float | None = None,
     vz_ref: float | None = None,
     gs_ref: float | None = None,
+    turn_rate_intr: np.ndarray | None = None,
+    course_change_intr: np.ndarray | None = None,
 ) -> tuple[Resolution, ResolutionState]:
     """One sample of the resolution layer.
 
@@ -402,6 +419,10 @@ def resolve(
     track_ref, vz_ref, gs_ref : float, optional
         The mission's ground track (rad), NED vertical speed (m/s) and ground speed (m/s), which the
         guidance flies when clear of conflict; by default the present ones.
+    turn_rate_intr, course_change_intr : numpy.ndarray, shape (I,), optional
+        The intruders' track rates (rad/s, 0 for straight flight) and their course changes since first
+        seen (rad), from :class:`fmu_src.mpc.tracks.TrafficTracks`; None: straight, never turned. Only the
+        stand-on test uses them (:func:`_others_give_way`).
 
     Returns
     -------
@@ -490,10 +511,13 @@ def resolve(
     elif not conflict:
         return answer(ResolutionKind.NONE, new, chi_ref, vz_m, gs_m)
 
-    # 3. Stand on while we have the right of way and the other still has time to give way.
+    # 3. Stand on while we have the right of way and the other still has time to give way, or gives way.
     conflicting_roles = set(roles[in_conflict].tolist())
-    if conflict and not new.active:
-        if conflicting_roles == {int(OwnshipRole.STAND_ON)} and t_lowc > settings.stand_on_time:
+    if conflict and not new.active and conflicting_roles == {int(OwnshipRole.STAND_ON)}:
+        late = in_conflict & (t_each <= settings.stand_on_time)
+        if not late.any() or _others_give_way(
+            late, p_own_n, v_mission, p_intr_n, v_intr_n, classes, turn_rate_intr, course_change_intr, settings
+        ):
             return answer(ResolutionKind.NONE, new, chi_ref, vz_m, gs_m, standing_on=True)
     # Head-on and overtaking: alter course to the right. Converging with the other on our right: pass
     # behind it (right when both would, since the default side is right).
@@ -588,6 +612,49 @@ def resolve(
     kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held, broken)
     s = int(np.sign([d_trk, -d_vs, d_gs][kind - 1][i]))
     return _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
+
+
+def _others_give_way(
+    which, p_own_n, v_mission, p_intr_n, v_intr_n, classes, turn_rate_intr, course_change_intr, settings
+) -> bool:
+    """Every intruder of ``which`` (in conflict with us standing on, its straight line losing well clear within
+    the stand-on time) gives way, judged on its manoeuvre rather than on its straight line:
+
+    * turning (a non-zero track rate): its constant-rate turn, with our mission's velocity held
+      (:func:`fmu_src.mpc.bands.lowc_turning`), keeps well clear for longer than the stand-on time (a give-way
+      turn toward our tail closes the straight line of its present velocity faster);
+    * not turning, but its course has changed by :data:`GAVE_WAY_COURSE_CHANGE` or more since it was first
+      seen: its straight line passes on the side the rule asks (behind us for one converging from our left,
+      on our right for an overtaker) and no closer than the NMAC radius (nearer, the collision-avoidance layer
+      would need us too). A give-way aircraft at its band edge may pass just inside the well-clear volume of
+      our mission line; it is its own layer's to correct, not ours.
+
+    An intruder that has neither turned nor is turning has not given way.
+    """
+    n = len(p_intr_n)
+    rate = np.zeros(n) if turn_rate_intr is None else np.asarray(turn_rate_intr, float).reshape(-1)
+    change = np.zeros(n) if course_change_intr is None else np.asarray(course_change_intr, float).reshape(-1)
+    for name, x in (("turn_rate_intr", rate), ("course_change_intr", change)):
+        if x.shape != (n,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"{name} = {x.tolist()}: expected {n} finite numbers (rad/s, rad)")
+    cfg = settings.bands
+    chi = math.atan2(float(v_mission[1]), float(v_mission[0]))
+    for i in np.flatnonzero(which):
+        rel = p_intr_n[i] - p_own_n
+        if rate[i] != 0.0:
+            t = lowc_turning(rel[None], v_intr_n[i][None], rate[i : i + 1], v_mission, cfg)
+            if not float(t[0]) > settings.stand_on_time:
+                return False
+            continue
+        if not abs(float(change[i])) >= GAVE_WAY_COURSE_CHANGE:
+            return False
+        t_c, q = horizontal_cpa(rel, v_intr_n[i] - v_mission)
+        qn, qe = float(q[0]), float(q[1])
+        along, right = qn * math.cos(chi) + qe * math.sin(chi), -qn * math.sin(chi) + qe * math.cos(chi)
+        side_ok = along < 0.0 if classes[i] == int(EncounterClass.CONVERGING_LEFT) else right > 0.0
+        if not (side_ok and math.hypot(qn, qe) >= cfg.nmac.horizontal):
+            return False
+    return True
 
 
 def _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery: bool) -> tuple:
@@ -727,6 +794,8 @@ class ResolutionLayer:
         track_ref: float | None = None,
         vz_ref: float | None = None,
         gs_ref: float | None = None,
+        turn_rate_intr: np.ndarray | None = None,
+        course_change_intr: np.ndarray | None = None,
     ) -> Resolution:
         """One sample (:func:`resolve`); the state moves on."""
         res, self.state = resolve(
@@ -742,6 +811,8 @@ class ResolutionLayer:
             track_ref,
             vz_ref,
             gs_ref,
+            turn_rate_intr,
+            course_change_intr,
         )
         return res
 

@@ -510,6 +510,63 @@ static int geometry_class(const DaaConfig *c, const double v_own[3], const doubl
     return head_on ? DAA_CLASS_HEAD_ON : out;
 }
 
+/* --- the stand-on judgement of a manoeuvring intruder (bands.py lowc_turning, resolution.py) -------------- */
+
+/* lowc_turning for one intruder: rel (p_intr - p_own, m), v (its ground velocity, m/s), w (its track rate,
+   rad/s, non-zero), vo (our held ground velocity, m/s); the first loss of well clear, s, or INFINITY */
+static double lowc_turning(const DaaConfig *c, const double rel[3], const double v[3], double w, const double vo[3])
+{
+    double T = c->look_ahead, dt = c->piece_dt;
+    int n = (int)ceil(T / dt - 1e-9);
+    if (n < 1) n = 1;
+    double chi = atan2(v[1], v[0]);
+    double k = hypot(v[0], v[1]) / w;
+    double sin_chi = sin(chi), cos_chi = cos(chi);
+    double first = INFINITY, t0 = 0.0, s0[3];
+    for (int j = 0; j <= n; ++j) {
+        double t = np_min(dt * (double)j, T);
+        double psi = chi + w * t;
+        double s1[3] = {rel[0] + k * (sin(psi) - sin_chi) - vo[0] * t, rel[1] + k * (cos_chi - cos(psi)) - vo[1] * t,
+                        rel[2] + (v[2] - vo[2]) * t};
+        if (j > 0) {
+            double dur = t - t0, inv = 1.0 / dur, vel[3], lo, hi;
+            for (int e = 0; e < 3; ++e) vel[e] = (s1[e] - s0[e]) * inv;
+            lowc_window(c, s0, vel, dur, &lo, &hi);
+            if (lo <= hi && t0 + lo < first) first = t0 + lo;
+        }
+        memcpy(s0, s1, sizeof s0);
+        t0 = t;
+    }
+    return first;
+}
+
+/* resolution.py _others_give_way over the intruders flagged in late (rel = p_intr - p_own, v their velocities,
+   v_mission ours, their classes, track rates and course changes) */
+static int others_give_way(const DaaConfig *c, int n, const int *late, const double (*rel)[3], const double (*v)[3],
+                           const double v_mission[3], const int *classes, const double *rate, const double *change)
+{
+    double chi = atan2(v_mission[1], v_mission[0]);
+    for (int i = 0; i < n; ++i) {
+        if (!late[i]) continue;
+        if (rate[i] != 0.0) {
+            if (!(lowc_turning(c, rel[i], v[i], rate[i], v_mission) > c->stand_on_time)) return 0;
+            continue;
+        }
+        if (!(fabs(change[i]) >= DAA_GAVE_WAY_COURSE_CHANGE)) return 0;
+        /* horizontal_cpa of the straight relative line */
+        double w0 = v[i][0] - v_mission[0], w1 = v[i][1] - v_mission[1];
+        double a = pow(w0, 2.0) + pow(w1, 2.0);
+        double sv = rel[i][0] * w0 + rel[i][1] * w1;
+        double tc = a > DAA_A_MIN ? -sv / a * 1.0 : -sv / 1.0 * 0.0;
+        tc = np_min(np_max(tc, 0.0), INFINITY);
+        double qn = rel[i][0] + w0 * tc, qe = rel[i][1] + w1 * tc;
+        double along = qn * cos(chi) + qe * sin(chi), right = -qn * sin(chi) + qe * cos(chi);
+        int side_ok = classes[i] == DAA_CLASS_CONVERGING_LEFT ? along < 0.0 : right > 0.0;
+        if (!(side_ok && py_hypot(qn, qe) >= c->nmac_horizontal)) return 0;
+    }
+    return 1;
+}
+
 /* --- the resolution (resolution.py resolve) ------------------------------------------------------------ */
 
 typedef struct {
@@ -778,7 +835,8 @@ static int near_pass_ahead(const DaaConfig *c, const double v_own[3], int n, con
 /* resolve: rel (n x 3) are p_intr - p_own as the Python forms them, v (n x 3) the intruders' velocities.
  * 0, or -1 when the scratch cannot be allocated (state unchanged then). */
 static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_own[3], int n, const double (*rel)[3],
-                   const double (*v)[3], const double *wind_n, double track_ref, ResState *state, Resolution *res)
+                   const double (*v)[3], const double *wind_n, double track_ref, const double *turn_rate,
+                   const double *course_change, ResState *state, Resolution *res)
 {
     Own o;
     own_from(v_own, wind_n, &o);
@@ -856,9 +914,16 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
         if (classes[i] == DAA_CLASS_OVERTAKEN) overtaken = 1;
         if (classes[i] == DAA_CLASS_CONVERGING_RIGHT) any_behind = 1;
     }
-    if (!done && x.conflict && !nw.active && any_role && only_stand_on && x.t_lowc > c->stand_on_time) {
-        answer(&x, DAA_KIND_NONE, x.chi_ref, x.vz_m, x.gs_m, 0, 0, 1, res);
-        done = 1;
+    if (!done && x.conflict && !nw.active && any_role && only_stand_on) {
+        int late[DAA_MAX_INTRUDERS], any_late = 0;
+        for (int i = 0; i < n; ++i) {
+            late[i] = in_conflict[i] && t_each[i] <= c->stand_on_time;
+            any_late |= late[i];
+        }
+        if (!any_late || others_give_way(c, n, late, rel, v, v_mission, classes, turn_rate, course_change)) {
+            answer(&x, DAA_KIND_NONE, x.chi_ref, x.vz_m, x.gs_m, 0, 0, 1, res);
+            done = 1;
+        }
     }
     if (!done) {
         /* pass behind the intruders converging from the right */
@@ -941,6 +1006,88 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
     return 0;
 }
 
+/* --- the traffic tracks (tracks.py) -------------------------------------------------------------------- */
+
+/* associate: match[j] is the track of tr that slot j continues, -1 for none */
+static void trk_associate(const DaaTracks *tr, int m, const double (*rel)[3], const double v_own[3], double dt,
+                          int *match)
+{
+    double d2[DAA_MAX_INTRUDERS][DAA_MAX_INTRUDERS];
+    int n_t = tr->n;
+    for (int j = 0; j < m; ++j) match[j] = -1;
+    if (!n_t || !m) return;
+    double gate = DAA_TRK_GATE_MIN + 0.5 * DAA_TRK_GATE_ACCEL * dt * dt;
+    for (int i = 0; i < n_t; ++i) {
+        const DaaTrack *k = &tr->trk[i];
+        double q[3];
+        for (int e = 0; e < 3; ++e) q[e] = k->s[e] + (k->v[e] - v_own[e]) * dt;
+        for (int j = 0; j < m; ++j) {
+            double dx = rel[j][0] - q[0], dy = rel[j][1] - q[1], dz = rel[j][2] - q[2];
+            double d = dx * dx + dy * dy + dz * dz;
+            d2[i][j] = d <= gate * gate ? d : INFINITY;
+        }
+    }
+    int rounds = n_t < m ? n_t : m;
+    for (int r = 0; r < rounds; ++r) {
+        int bi = -1, bj = -1;
+        double best = INFINITY;
+        for (int i = 0; i < n_t; ++i)
+            for (int j = 0; j < m; ++j)
+                if (d2[i][j] < best) best = d2[i][j], bi = i, bj = j;
+        if (bi < 0) break;
+        match[bj] = bi;
+        for (int j = 0; j < m; ++j) d2[bi][j] = INFINITY;
+        for (int i = 0; i < n_t; ++i) d2[i][bj] = INFINITY;
+    }
+}
+
+/* TrafficTracks.update: the tracks after this sample's m traffic (rel, v) into out; tr unchanged */
+static void trk_update(const DaaTracks *tr, double t, int m, const double (*rel)[3], const double (*v)[3],
+                       const double v_own[3], DaaTracks *out)
+{
+    double dt = t - tr->t;
+    int fresh = !(0.0 < dt && dt <= DAA_TRK_MAX_GAP);
+    int match[DAA_MAX_INTRUDERS];
+    if (fresh)
+        for (int j = 0; j < m; ++j) match[j] = -1;
+    else
+        trk_associate(tr, m, rel, v_own, dt, match);
+    memset(out, 0, sizeof *out);
+    out->n = m, out->t = t;
+    double a = fresh ? 0.0 : dt / (DAA_TRK_RATE_TAU + dt);
+    double v2_min = DAA_TRK_SPEED_MIN * DAA_TRK_SPEED_MIN;
+    for (int j = 0; j < m; ++j) {
+        DaaTrack *o = &out->trk[j];
+        memcpy(o->s, rel[j], sizeof o->s);
+        memcpy(o->v, v[j], sizeof o->v);
+        int i = match[j];
+        double vx1 = v[j][0], vy1 = v[j][1];
+        int moving = vx1 * vx1 + vy1 * vy1 > v2_min;
+        double chi1 = atan2(vy1, vx1);
+        if (i >= 0 && tr->trk[i].has_course0) o->course0 = tr->trk[i].course0, o->has_course0 = 1;
+        else if (moving) o->course0 = chi1, o->has_course0 = 1;
+        if (i < 0) continue;
+        const DaaTrack *k = &tr->trk[i];
+        double vx0 = k->v[0], vy0 = k->v[1];
+        if (!(vx0 * vx0 + vy0 * vy0 > v2_min && moving)) continue;
+        double raw = wrap_angle(chi1 - atan2(vy0, vx0)) / dt;
+        o->rate = k->has_rate ? k->rate + a * (raw - k->rate) : raw;
+        o->has_rate = 1;
+    }
+}
+
+/* TrafficTracks.turn_rates and course_changes */
+static void trk_motion(const DaaTracks *tr, double *rate, double *change)
+{
+    double v2_min = DAA_TRK_SPEED_MIN * DAA_TRK_SPEED_MIN;
+    for (int j = 0; j < tr->n; ++j) {
+        const DaaTrack *k = &tr->trk[j];
+        rate[j] = k->has_rate && fabs(k->rate) >= DAA_TRK_TURN_RATE_MIN ? k->rate : 0.0;
+        double vx = k->v[0], vy = k->v[1];
+        change[j] = k->has_course0 && vx * vx + vy * vy > v2_min ? wrap_angle(atan2(vy, vx) - k->course0) : 0.0;
+    }
+}
+
 /* --- the stage (daa.py DaaStage) --------------------------------------------------------------------- */
 
 void daa_reset(DaaStage *s)
@@ -948,6 +1095,7 @@ void daa_reset(DaaStage *s)
     s->active = s->kind = s->sense = s->clearing = 0;
     s->value = s->clear_since = 0.0;
     s->has_held = s->held_class = s->held_role = 0;
+    memset(&s->tracks, 0, sizeof s->tracks);
 }
 
 void daa_init(DaaStage *s, const DaaConfig *cfg, int enabled, int speed_air)
@@ -999,6 +1147,7 @@ void daa_step(DaaStage *s, double t, const double v_n[3], double psi, double psi
     if (!s->enabled) return;
     /* traffic: the sphere slots faster than DAA_TRAFFIC_SPEED_MIN */
     double p_intr[DAA_MAX_INTRUDERS][3], v_intr[DAA_MAX_INTRUDERS][3], rel[DAA_MAX_INTRUDERS][3];
+    double p_slot[DAA_MAX_INTRUDERS][3]; /* the slots' own relative positions, for the tracks */
     int m = 0;
     for (int k = 0; k < n && m < DAA_MAX_INTRUDERS; ++k) {
         const double *w = obs_v + 3 * k;
@@ -1006,13 +1155,12 @@ void daa_step(DaaStage *s, double t, const double v_n[3], double psi, double psi
         if (cylinder[k] || !(speed > DAA_TRAFFIC_SPEED_MIN)) continue;
         const double *p = obs_p + 3 * k;
         p_intr[m][0] = p[0] + 0.0, p_intr[m][1] = p[1] + 0.0, p_intr[m][2] = p[2] + p_n_z;
+        for (int e = 0; e < 3; ++e) p_slot[m][e] = p[e];
         for (int e = 0; e < 3; ++e) v_intr[m][e] = w[e];
         ++m;
     }
-    if (m == 0) { /* no traffic: no resolution, and no conflict whose class is held */
-        s->active = s->kind = s->sense = s->clearing = 0;
-        s->value = s->clear_since = 0.0;
-        s->has_held = s->held_class = s->held_role = 0;
+    if (m == 0) { /* no traffic: no resolution, no conflict whose class is held, no tracks */
+        daa_reset(s);
         return;
     }
     double chi = atan2(v_n[1], v_n[0]);
@@ -1039,11 +1187,15 @@ void daa_step(DaaStage *s, double t, const double v_n[3], double psi, double psi
     }
     ResState st = {s->active, s->kind, s->sense, s->clearing, s->value, s->clear_since};
     Resolution res;
+    DaaTracks tracks; /* kept only when the layer takes the sample */
     if (!why[0]) {
         for (int i = 0; i < m; ++i)
             for (int e = 0; e < 3; ++e) rel[i][e] = p_intr[i][e] - p_own[e];
-        if (resolve(c, t, p_n_z, v_n, m, (const double (*)[3])rel, (const double (*)[3])v_intr, wind_n, track_ref, &st,
-                    &res) != 0)
+        double rate[DAA_MAX_INTRUDERS], change[DAA_MAX_INTRUDERS];
+        trk_update(&s->tracks, t, m, (const double (*)[3])p_slot, (const double (*)[3])v_intr, v_n, &tracks);
+        trk_motion(&tracks, rate, change);
+        if (resolve(c, t, p_n_z, v_n, m, (const double (*)[3])rel, (const double (*)[3])v_intr, wind_n, track_ref, rate,
+                    change, &st, &res) != 0)
             snprintf(why, sizeof why, "out of memory for the manoeuvre bands");
     }
     if (why[0]) {
@@ -1053,6 +1205,7 @@ void daa_step(DaaStage *s, double t, const double v_n[3], double psi, double psi
     }
     s->active = st.active, s->kind = st.kind, s->sense = st.sense, s->clearing = st.clearing;
     s->value = st.value, s->clear_since = st.clear_since;
+    s->tracks = tracks;
     /* _apply */
     out->conflict = res.conflict;
     out->time_to_lowc = py_min(res.time_to_lowc, c->look_ahead);
@@ -1083,6 +1236,18 @@ void daa_get_state(const DaaStage *s, double st[DAA_STATE_LEN])
     st[DAA_S_HELD_HAS] = s->has_held;
     st[DAA_S_HELD_CLASS] = s->has_held ? s->held_class : 0;
     st[DAA_S_HELD_ROLE] = s->has_held ? s->held_role : 0;
+    st[DAA_S_TRK_COUNT] = s->tracks.n;
+    st[DAA_S_TRK_T] = s->tracks.t;
+    for (int j = 0; j < DAA_MAX_INTRUDERS; ++j) {
+        double *row = st + DAA_S_TRK + j * DAA_TRK_FIELDS;
+        const DaaTrack *k = &s->tracks.trk[j];
+        int used = j < s->tracks.n;
+        for (int e = 0; e < 3; ++e) row[e] = used ? k->s[e] : 0.0, row[3 + e] = used ? k->v[e] : 0.0;
+        row[6] = used ? k->rate : 0.0;
+        row[7] = used ? k->has_rate : 0;
+        row[8] = used ? k->course0 : 0.0;
+        row[9] = used ? k->has_course0 : 0;
+    }
 }
 
 static int integer_problem(double v, const char *name, int lo, int hi, char *why, size_t size)
@@ -1096,13 +1261,17 @@ static int integer_problem(double v, const char *name, int lo, int hi, char *why
 
 int daa_set_state(DaaStage *s, const double st[DAA_STATE_LEN], char *why, size_t why_size)
 {
-    static const char *const names[DAA_STATE_LEN] = {"active", "kind",     "sense",       "value",     "clearing",
-                                                     "clear_since", "held", "held class", "held role"};
+    static const char *const names[DAA_S_TRK_COUNT] = {"active", "kind",     "sense",       "value",     "clearing",
+                                                       "clear_since", "held", "held class", "held role"};
     char a[40];
     for (int k = 0; k < DAA_STATE_LEN; ++k)
         if (!isfinite(st[k])) {
-            snprintf(why, why_size, "controller state: detect and avoid %s = %s: must be finite", names[k],
-                     py_float_repr(st[k], a));
+            if (k < DAA_S_TRK_COUNT)
+                snprintf(why, why_size, "controller state: detect and avoid %s = %s: must be finite", names[k],
+                         py_float_repr(st[k], a));
+            else
+                snprintf(why, why_size, "controller state: detect and avoid traffic tracks entry %d = %s: must be finite",
+                         k - DAA_S_TRK_COUNT, py_float_repr(st[k], a));
             return -1;
         }
     if (integer_problem(st[DAA_S_ACTIVE], "active", 0, 1, why, why_size) ||
@@ -1112,8 +1281,18 @@ int daa_set_state(DaaStage *s, const double st[DAA_STATE_LEN], char *why, size_t
         integer_problem(st[DAA_S_HELD_HAS], "held", 0, 1, why, why_size) ||
         integer_problem(st[DAA_S_HELD_CLASS], "held class", DAA_CLASS_NO_CONFLICT, DAA_CLASS_OVERTAKEN, why,
                         why_size) ||
-        integer_problem(st[DAA_S_HELD_ROLE], "held role", DAA_ROLE_NONE, DAA_ROLE_TURN_RIGHT, why, why_size))
+        integer_problem(st[DAA_S_HELD_ROLE], "held role", DAA_ROLE_NONE, DAA_ROLE_TURN_RIGHT, why, why_size) ||
+        integer_problem(st[DAA_S_TRK_COUNT], "traffic tracks count", 0, DAA_MAX_INTRUDERS, why, why_size))
         return -1;
+    int n_trk = (int)st[DAA_S_TRK_COUNT];
+    for (int j = 0; j < n_trk; ++j) {
+        const double *row = st + DAA_S_TRK + j * DAA_TRK_FIELDS;
+        char name[48];
+        snprintf(name, sizeof name, "traffic track %d has-rate flag", j);
+        if (integer_problem(row[7], name, 0, 1, why, why_size)) return -1;
+        snprintf(name, sizeof name, "traffic track %d has-first-course flag", j);
+        if (integer_problem(row[9], name, 0, 1, why, why_size)) return -1;
+    }
     s->active = (int)st[DAA_S_ACTIVE];
     s->kind = (int)st[DAA_S_KIND];
     s->sense = (int)st[DAA_S_SENSE];
@@ -1123,5 +1302,14 @@ int daa_set_state(DaaStage *s, const double st[DAA_STATE_LEN], char *why, size_t
     s->has_held = (int)st[DAA_S_HELD_HAS];
     s->held_class = s->has_held ? (int)st[DAA_S_HELD_CLASS] : 0;
     s->held_role = s->has_held ? (int)st[DAA_S_HELD_ROLE] : 0;
+    memset(&s->tracks, 0, sizeof s->tracks);
+    s->tracks.n = n_trk;
+    s->tracks.t = st[DAA_S_TRK_T];
+    for (int j = 0; j < n_trk; ++j) {
+        const double *row = st + DAA_S_TRK + j * DAA_TRK_FIELDS;
+        DaaTrack *k = &s->tracks.trk[j];
+        for (int e = 0; e < 3; ++e) k->s[e] = row[e], k->v[e] = row[3 + e];
+        k->rate = row[6], k->has_rate = (int)row[7], k->course0 = row[8], k->has_course0 = (int)row[9];
+    }
     return 0;
 }

@@ -24,6 +24,19 @@
 /* Bytes of the stage's message (a skipped sample names every intruder's position). */
 #define DAA_MSG 1024
 
+/* fmu_src/mpc/tracks.py: the traffic tracks' association gate (m, m/s^2), longest gap (s), rate filter (s),
+ * slowest horizontal speed with a track angle (m/s), smallest reported track rate (rad/s, 1 deg/s); the
+ * floats per track in the state (TrafficTracks.get_state). */
+#define DAA_TRK_GATE_MIN 50.0
+#define DAA_TRK_GATE_ACCEL 30.0
+#define DAA_TRK_MAX_GAP 2.0
+#define DAA_TRK_RATE_TAU 1.0
+#define DAA_TRK_SPEED_MIN 1.0
+#define DAA_TRK_TURN_RATE_MIN 0.017453292519943295
+#define DAA_TRK_FIELDS 10
+/* fmu_src/mpc/resolution.py GAVE_WAY_COURSE_CHANGE: a course change that counts as giving way, rad (10 deg). */
+#define DAA_GAVE_WAY_COURSE_CHANGE 0.17453292519943295
+
 /* fmu_src/mpc/resolution.py ResolutionKind, fmu_src/mpc/encounter.py EncounterClass and OwnshipRole. */
 enum { DAA_KIND_NONE = 0, DAA_KIND_HEADING = 1, DAA_KIND_VERTICAL = 2, DAA_KIND_SPEED = 3 };
 enum {
@@ -47,7 +60,10 @@ enum {
     DAA_S_HELD_HAS, /* 1: a conflict is in progress and its class and role are held */
     DAA_S_HELD_CLASS,
     DAA_S_HELD_ROLE,
-    DAA_STATE_LEN
+    DAA_S_TRK_COUNT, /* the traffic tracks (TrafficTracks.get_state): their count, the time of the sample */
+    DAA_S_TRK_T,
+    DAA_S_TRK, /* DAA_MAX_INTRUDERS x DAA_TRK_FIELDS: s (3), v (3), rate, has rate, first course, has it */
+    DAA_STATE_LEN = DAA_S_TRK + DAA_MAX_INTRUDERS * DAA_TRK_FIELDS
 };
 
 /* Everything the layer is configured with (DaaStage.__init__: the WellClearVolume, NmacVolume,
@@ -72,9 +88,24 @@ typedef struct {
     double crossing_rate, recovery_hysteresis, clear_miss_factor;
 } DaaConfig;
 
+/* One traffic track (tracks.py TrafficTracks, one row): the position relative to the ownship (NED, m), the
+ * velocity (NED, m/s), the filtered track rate (rad/s) and the first course (rad), each with its flag. */
+typedef struct {
+    double s[3], v[3], rate, course0;
+    int has_rate, has_course0;
+} DaaTrack;
+
+/* The traffic of the last sample taken (TrafficTracks): n tracks at time t (s). */
+typedef struct {
+    int n;
+    double t;
+    DaaTrack trk[DAA_MAX_INTRUDERS];
+} DaaTracks;
+
 typedef struct {
     DaaConfig cfg;
     int enabled, speed_air;
+    DaaTracks tracks;
     /* ResolutionState */
     int active, kind, sense, clearing;
     double value, clear_since;
