@@ -1198,6 +1198,15 @@ def test_daa_constants_are_the_pythons(lib) -> None:
     assert float(d["DAA_TRAFFIC_SPEED_MIN"]) == daa_mod.TRAFFIC_SPEED_MIN
     assert float(d["DAA_A_MIN"]) == bands_mod._A_MIN and float(d["DAA_VZ_MIN"]) == bands_mod._VZ_MIN
     assert int(d["DAA_MAX_INTRUDERS"]) == MAX_OBSTACLES
+    from fmu_src.mpc import resolution as res_mod
+
+    for name, value in (("GATE_MIN", tracks_mod.GATE_MIN), ("GATE_ACCEL", tracks_mod.GATE_ACCEL),
+                        ("MAX_GAP", tracks_mod.MAX_GAP), ("RATE_TAU", tracks_mod.RATE_TAU),
+                        ("SPEED_MIN", tracks_mod.TRACK_SPEED_MIN), ("TURN_RATE_MIN", tracks_mod.TURN_RATE_MIN)):
+        assert float(d[f"DAA_TRK_{name}"]) == value, name
+    assert int(d["DAA_TRK_FIELDS"]) * tracks_mod.MAX_TRACKS + 2 == tracks_mod.STATE_LEN
+    assert tracks_mod.MAX_TRACKS == MAX_OBSTACLES
+    assert float(d["DAA_GAVE_WAY_COURSE_CHANGE"]) == res_mod.GAVE_WAY_COURSE_CHANGE
     text = (NATIVE / "daa.h").read_text()
     for enum, prefix in ((ResolutionKind, "KIND"), (EncounterClass, "CLASS"), (OwnshipRole, "ROLE")):
         for k in enum:
@@ -1313,6 +1322,75 @@ def test_daa_stage_sequences_hold_the_hysteresis_as_python(lib, name, intruders,
     assert not conflicts[-1], name  # resolved inside the 200 s
 
 
+def _fly_manoeuvring(lib, intruders, steps: int, dt: float, seed: int, restore_at: int | None = None) -> list:
+    """Like :func:`_fly_encounter`, every ``dt`` s, but the intruders ``[(p_rel, track, speed, turns)]`` turn at
+    the rates of ``turns`` (``[(t_on, t_off, rate)]``, rad/s) and their slots are shuffled at every sample among a
+    static tower (the C stage must associate them as the Python does). Returns the Python's outputs."""
+    rng = np.random.default_rng(seed)
+    py = _daa_stage()
+    c = CDaa(lib, py)
+    psi, z = 0.0, -1000.0
+    p_own = np.array([0.0, 0.0, z])
+    p_i = [np.asarray(p, float) + p_own for p, *_ in intruders]
+    chi_i = [float(chi) for _, chi, *_ in intruders]
+    tower = p_own + np.array([3000.0, 2500.0, 0.0])
+    outs = []
+    for k in range(steps):
+        t = dt * k
+        if restore_at is not None and k == restore_at:
+            st = c.state()
+            c = CDaa(lib, py)
+            assert c.set_state(st) == (0, "")
+        v_i = [speed * np.array([math.cos(ch), math.sin(ch), 0.0]) for ch, (_, _, speed, _) in zip(chi_i, intruders)]
+        v_n = np.array([75.0 * math.cos(psi), 75.0 * math.sin(psi), 0.0])
+        rows = [(p - p_own, v, False) for p, v in zip(p_i, v_i)] + [(tower - p_own, np.zeros(3), True)]
+        rows = [rows[j] for j in rng.permutation(len(rows))]
+        obs = _obstacles([r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows])
+        args = (t, v_n, psi, 0.0, -1000.0, float(p_own[2]), obs, None)
+        want = py.step(*args)
+        got = c.step(*args)
+        _compare_daa(got, want, k)
+        assert same_bits(c.state(), daa_state_array(py.get_state())), k
+        outs.append(want)
+        psi += float(np.clip(guid_mod.wrap_angle(want.psi_cmd - psi), -math.radians(3) * dt, math.radians(3) * dt))
+        p_own = p_own + v_n * dt
+        for j, (_, _, _, turns) in enumerate(intruders):
+            p_i[j] = p_i[j] + v_i[j] * dt
+            chi_i[j] += dt * sum(rate for t_on, t_off, rate in turns if t_on <= t < t_off)
+    return outs
+
+
+@pytest.mark.parametrize(
+    "name, intruders, holds",
+    [
+        # from our left, turning right toward our tail (a give-way turn) and then straight: we stand on
+        ("gives_way", [([4500.0, -4500.0, 0.0], 0.5 * math.pi, 75.0, [(2.0, 9.0, math.radians(5.0))])], True),
+        # from our left, 1200 m ahead of us on its line, turning right onto us: not giving way, we act
+        ("turns_onto_us", [([5200.0, -4000.0, 0.0], 0.5 * math.pi, 75.0, [(2.0, 40.0, math.radians(1.5))])], False),
+        # the same give-way turn beside a straight head-on intruder: we turn right for that one
+        ("two", [([4500.0, -4500.0, 0.0], 0.5 * math.pi, 75.0, [(2.0, 9.0, math.radians(5.0))]),
+                 ([9000.0, 300.0, 0.0], math.pi, 75.0, [])], False),
+    ],
+)  # fmt: skip
+def test_daa_stage_with_turning_intruders_as_python(lib, monkeypatch, name, intruders, holds) -> None:
+    """Intruders that turn, their slots shuffled at every sample, 0.5 s samples: the C stage's outputs and state
+    (the tracks' positions, velocities, rates and first courses included) equal the Python's bit for bit at every
+    sample, also after a restore of the C state mid-turn; the stand-on judgement of the manoeuvre is taken (a
+    turning intruder on its turn, a turned one on its line) and decides as the rules say."""
+    from fmu_src.mpc import resolution as res_mod
+
+    judged = []
+    judge = res_mod._others_give_way
+    monkeypatch.setattr(res_mod, "_others_give_way", lambda *a: judged.append(judge(*a)) or judged[-1])
+    outs = _fly_manoeuvring(lib, intruders, 160, 0.5, seed=len(name), restore_at=13)
+    conflict = [o for o in outs if o.conflict]
+    assert conflict, name
+    if name != "two":  # the stand-on test met the manoeuvre, and judged it as the rule says
+        assert holds in judged and all(o.ownship_role == 1 for o in conflict), (name, judged)
+    moved = any(o.kind != 0 for o in outs)
+    assert moved != holds, (name, judged)
+
+
 def test_daa_stage_drops_the_held_class_with_the_traffic_as_python(lib) -> None:
     """The traffic leaves the slots mid-resolution for 3 samples and comes back: C equal to Python at every
     sample (the resolution and the held class end with the traffic, and the new conflict is classified anew)."""
@@ -1367,12 +1445,27 @@ def test_daa_state_round_trip_and_refusals(lib) -> None:
         (3, math.nan, "detect and avoid value = nan: must be finite"),
         (7, 6.0, "detect and avoid held class = 6.0: allowed the integers 0 .. 5"),
         (8, -1.0, "detect and avoid held role = -1.0: allowed the integers 0 .. 3"),
+        (9, 9.0, "detect and avoid traffic tracks count = 9.0: allowed the integers 0 .. 8"),
+        (9, 1.5, "detect and avoid traffic tracks count = 1.5: allowed the integers 0 .. 8"),
+        (10, math.inf, "detect and avoid traffic tracks entry 1 = inf: must be finite"),
     ]:
         bad = good.copy()
         bad[i] = value
         rc, msg = c.set_state(bad)
         assert rc == -1 and msg == f"controller state: {text}", msg
         assert same_bits(c.state(), good)  # unchanged
+    # one track: its flags must be 0 or 1; unused rows are not read
+    one = good.copy()
+    one[9:12] = [1.0, 3.5, 100.0]
+    one[11 + 7] = 1.0
+    assert c.set_state(one) == (0, "") and same_bits(c.state(), one)
+    for col, what in ((7, "has-rate flag"), (9, "has-first-course flag")):
+        bad = one.copy()
+        bad[11 + col] = 0.5
+        rc, msg = c.set_state(bad)
+        want = f"controller state: detect and avoid traffic track 0 {what} = 0.5: allowed the integers 0 .. 1"
+        assert rc == -1 and msg == want, msg
+        assert same_bits(c.state(), one)
 
 
 @pytest.mark.parametrize(
