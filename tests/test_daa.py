@@ -193,3 +193,56 @@ def test_the_stage_state_round_trip_repeats_the_commands(wind) -> None:
     ctrl.set_state(saved)
     b = ctrl.step(TS * 150, x, raw, wind)
     assert np.array_equal(a.u, b.u) and a.heading_ref == b.heading_ref and a.daa_kind == b.daa_kind
+
+
+def test_in_a_cooperative_crossing_exactly_one_aircraft_gives_way() -> None:
+    """Two controllers that both resolve, 90 deg crossing (the shipped ``coop_2_crossing``): uav1 has uav2 on its
+    right and gives way, passing behind it; uav2 has the right of way and holds course and speed, although
+    uav1's turn toward its tail closes the straight line of uav1's velocity (its time to loss of well clear
+    fell from 21.6 s to 9.9 s in 5.7 s, and uav2 turned 286 m before it judged the turn). Each sees the other in
+    a slot that moves every sample. Measured: uav2 off its track by 3 m at most, uav1 by about 1.4 km, the
+    smallest horizontal separation 1253 m, no well-clear violation."""
+
+    def make(p0, psi, wp):
+        ctrl = build_controller({"wp_count": 1, "wp00_n_x": wp[0], "wp00_n_y": wp[1], "wp00_n_z": -1000.0})
+        x0 = np.zeros(12)
+        x0[0:3], x0[3], x0[8] = p0, 75.0, psi
+        return ctrl, RigidBodyPlant(AirframeParams(), x0)
+
+    pairs = [
+        make([0.0, 0.0, -1000.0], 0.0, [10000.0, 0.0]),
+        make([4500.0, 4500.0, -1000.0], -np.pi / 2, [4500.0, -5500.0]),
+    ]
+    xs = [plant.x for _, plant in pairs]
+    rows = []
+    for k in range(int(56.0 / TS)):  # the closest approach is at 50 s
+        v_n = [rotation_nb(*x[6:9]) @ x[3:6] for x in xs]
+        out = []
+        for i, (ctrl, _) in enumerate(pairs):
+            raw = np.zeros((8, 9))
+            raw[(3 * k + i) % 8] = [1, 0, *xs[1 - i][0:3], *v_n[1 - i], 0.0]  # the slot moves every sample
+            out.append(ctrl.step(TS * k, xs[i], raw))
+        xs = [plant.step(r.u, TS) for r, (_, plant) in zip(out, pairs)]
+        v_n = [rotation_nb(*x[6:9]) @ x[3:6] for x in xs]
+        rows.append([*xs[0][0:3], *xs[1][0:3], *v_n[0], *v_n[1], *(np.linalg.norm(x[3:6]) for x in xs),
+                     *(r.status for r in out), *(r.daa_kind for r in out), *(r.ownship_role for r in out),
+                     *(r.daa_conflict for r in out)])  # fmt: skip
+    r = np.array(rows, float)
+    p1, p2, v1, v2 = r[:, 0:3], r[:, 3:6], r[:, 6:9], r[:, 9:12]
+    s, v = p2 - p1, v2 - v1
+    assert np.all(np.isin(r[:, 14:16], (0, 1)))  # solved
+    assert np.all(np.abs(r[:, 12:14] - 75.0) <= 0.05 * 75.0)  # the speed band, both
+    assert TS * np.count_nonzero(wc.well_clear_violation(s, v)) == 0.0
+    assert np.hypot(s[:, 0], s[:, 1]).min() >= wc.DO365_WELL_CLEAR.hmd  # measured 1253 m
+    # exactly one gave way: uav2 (stand on) held its track (north 4500 m), uav1 turned right, toward uav2's tail
+    assert np.abs(p2[:, 0] - 4500.0).max() < 50.0  # measured 3 m (the suite's give-way deviation is 50 m)
+    assert np.all(r[:, 17] == ResolutionKind.NONE)
+    assert p1[:, 1].max() > 1000.0 and p1[:, 1].min() > -5.0
+    c1, c2 = r[:, 20] > 0.5, r[:, 21] > 0.5
+    assert c1.any() and np.all(r[c1, 18] == OwnshipRole.GIVE_WAY)
+    assert c2.any() and np.all(r[c2, 19] == OwnshipRole.STAND_ON)
+    # the pass behind: at the closest approach uav1 is behind uav2 along uav2's track (west), and closing on it
+    k = int(np.argmin(np.hypot(s[:, 0], s[:, 1])))
+    assert 40.0 < TS * k < 55.0
+    u2 = v2[k, :2] / np.hypot(*v2[k, :2])
+    assert float(-s[k, :2] @ u2) < -0.5 * wc.DO365_WELL_CLEAR.hmd  # measured: about 1250 m behind

@@ -59,48 +59,62 @@ _PER_TRACK = 10
 STATE_LEN = 2 + _PER_TRACK * MAX_TRACKS
 
 
-def associate(s_prev: np.ndarray, v_prev: np.ndarray, s_n: np.ndarray, v_own_n: np.ndarray, dt: float) -> np.ndarray:
+def associate(s_prev, v_prev, s_n, v_own_n, dt: float) -> list[int]:
     """The previous track each slot continues, -1 for none (see the module's description).
+
+    Plain floats (at most eight of each, where numpy's per-call cost would be most of the work).
 
     Parameters
     ----------
-    s_prev, v_prev : numpy.ndarray, shape (T, 3)
+    s_prev, v_prev : sequence of 3 floats, T of them
         The tracks' positions relative to the ownship (m) and velocities (m/s) at the previous sample, NED.
-    s_n : numpy.ndarray, shape (I, 3)
+    s_n : sequence of 3 floats, I of them
         This sample's traffic positions relative to the ownship, NED, m.
-    v_own_n : numpy.ndarray, shape (3,)
+    v_own_n : sequence of 3 floats
         The ownship's ground velocity, NED, m/s.
     dt : float
         Time since the previous sample, s (> 0).
 
     Returns
     -------
-    numpy.ndarray of int, shape (I,)
+    list of int, length I
     """
-    n_t, n_i = len(s_prev), len(s_n)
-    match = np.full(n_i, -1, int)
-    if not n_t or not n_i:
+    match = [-1] * len(s_n)
+    if not len(s_prev) or not len(s_n):
         return match
-    q = s_prev + (v_prev - v_own_n) * dt  # (T, 3) the predicted relative positions
-    dx = s_n[None, :, 0] - q[:, None, 0]
-    dy = s_n[None, :, 1] - q[:, None, 1]
-    dz = s_n[None, :, 2] - q[:, None, 2]
-    d2 = dx * dx + dy * dy + dz * dz  # (T, I)
     gate = GATE_MIN + 0.5 * GATE_ACCEL * dt * dt
-    d2 = np.where(d2 <= gate * gate, d2, np.inf)
-    for _ in range(min(n_t, n_i)):
-        k = int(np.argmin(d2))  # row-major: the lower track, then the lower slot, on a tie
-        if d2.flat[k] == np.inf:
-            break
-        i, j = divmod(k, n_i)
-        match[j] = i
-        d2[i, :] = np.inf
-        d2[:, j] = np.inf
+    g2 = gate * gate
+    ox, oy, oz = (float(x) for x in v_own_n)
+    pairs = []
+    for i, ((sx, sy, sz), (vx, vy, vz)) in enumerate(zip(s_prev, v_prev)):
+        qx, qy, qz = sx + (vx - ox) * dt, sy + (vy - oy) * dt, sz + (vz - oz) * dt  # predicted
+        for j, (px, py, pz) in enumerate(s_n):
+            dx, dy, dz = px - qx, py - qy, pz - qz
+            d = dx * dx + dy * dy + dz * dz
+            if d <= g2:  # (a NaN never is)
+                pairs.append((d, i, j))
+    pairs.sort()  # the smallest distance first; ties: the lower track, then the lower slot
+    taken_t, taken_s = set(), set()
+    for _, i, j in pairs:
+        if i not in taken_t and j not in taken_s:
+            match[j] = i
+            taken_t.add(i)
+            taken_s.add(j)
     return match
 
 
 class TrafficTracks:
-    """The tracks of the previous sample, with their track rates (see the module's description)."""
+    """The tracks of the previous sample, with their track rates (see the module's description).
+
+    Attributes
+    ----------
+    t : float
+        Time of the sample, s.
+    s, v, rate, has_rate, course0, has_course0 : numpy.ndarray
+        Per track (I): the position relative to the ownship (I, 3; NED, m) and the ground velocity (I, 3;
+        NED, m/s) then, the filtered track rate (rad/s) and whether it is known, the first course (rad) and
+        whether it is known (copies; the tracks are kept as plain floats).
+    """
 
     def __init__(self) -> None:
         self.reset()
@@ -108,12 +122,36 @@ class TrafficTracks:
     def reset(self) -> None:
         """No tracks."""
         self.t = 0.0
-        self.s = np.zeros((0, 3))
-        self.v = np.zeros((0, 3))
-        self.rate = np.zeros(0)
-        self.has_rate = np.zeros(0, bool)
-        self.course0 = np.zeros(0)
-        self.has_course0 = np.zeros(0, bool)
+        self._s: list[list[float]] = []
+        self._v: list[list[float]] = []
+        self._rate: list[float] = []
+        self._has_rate: list[bool] = []
+        self._course0: list[float] = []
+        self._has_course0: list[bool] = []
+
+    @property
+    def s(self) -> np.ndarray:
+        return np.array(self._s, float).reshape(-1, 3)
+
+    @property
+    def v(self) -> np.ndarray:
+        return np.array(self._v, float).reshape(-1, 3)
+
+    @property
+    def rate(self) -> np.ndarray:
+        return np.array(self._rate, float)
+
+    @property
+    def has_rate(self) -> np.ndarray:
+        return np.array(self._has_rate, bool)
+
+    @property
+    def course0(self) -> np.ndarray:
+        return np.array(self._course0, float)
+
+    @property
+    def has_course0(self) -> np.ndarray:
+        return np.array(self._has_course0, bool)
 
     def update(self, t: float, s_n: np.ndarray, v_n: np.ndarray, v_own_n: np.ndarray) -> TrafficTracks:
         """The tracks after this sample's traffic (a new object; ``self`` is unchanged).
@@ -128,65 +166,64 @@ class TrafficTracks:
         v_own_n : numpy.ndarray, shape (3,)
             The ownship's ground velocity, NED, m/s.
         """
-        s_n, v_n = np.asarray(s_n, float).reshape(-1, 3), np.asarray(v_n, float).reshape(-1, 3)
-        if len(s_n) > MAX_TRACKS:
-            raise ValueError(f"{len(s_n)} traffic slots: at most {MAX_TRACKS} are tracked")
+        s_l = np.asarray(s_n, float).reshape(-1, 3).tolist()
+        v_l = np.asarray(v_n, float).reshape(-1, 3).tolist()
+        if len(s_l) != len(v_l) or len(s_l) > MAX_TRACKS:
+            raise ValueError(
+                f"{len(s_l)} traffic positions and {len(v_l)} velocities: they must match, at most {MAX_TRACKS}"
+            )
         dt = float(t) - self.t
         fresh = not (0.0 < dt <= MAX_GAP)
-        match = np.full(len(s_n), -1, int) if fresh else associate(self.s, self.v, s_n, np.asarray(v_own_n), dt)
+        match = [-1] * len(s_l) if fresh else associate(self._s, self._v, s_l, np.asarray(v_own_n, float).tolist(), dt)
         out = TrafficTracks()
         out.t = float(t)
-        out.s, out.v = s_n.copy(), v_n.copy()
-        n = len(s_n)
-        out.rate, out.has_rate = np.zeros(n), np.zeros(n, bool)
-        out.course0, out.has_course0 = np.zeros(n), np.zeros(n, bool)
+        out._s, out._v = s_l, v_l
         a = 0.0 if fresh else dt / (RATE_TAU + dt)
         v2_min = TRACK_SPEED_MIN * TRACK_SPEED_MIN
         for j, i in enumerate(match):
-            vx1, vy1 = float(v_n[j, 0]), float(v_n[j, 1])
+            vx1, vy1 = v_l[j][0], v_l[j][1]
             moving = vx1 * vx1 + vy1 * vy1 > v2_min
             chi1 = math.atan2(vy1, vx1)
-            if i >= 0 and self.has_course0[i]:
-                out.course0[j], out.has_course0[j] = self.course0[i], True
+            rate, has_rate, course0, has_course0 = 0.0, False, 0.0, False
+            if i >= 0 and self._has_course0[i]:
+                course0, has_course0 = self._course0[i], True
             elif moving:
-                out.course0[j], out.has_course0[j] = chi1, True
-            if i < 0:
-                continue
-            vx0, vy0 = float(self.v[i, 0]), float(self.v[i, 1])
-            if not (vx0 * vx0 + vy0 * vy0 > v2_min and moving):
-                continue
-            raw = wrap_angle(chi1 - math.atan2(vy0, vx0)) / dt
-            prev = float(self.rate[i])
-            out.rate[j] = prev + a * (raw - prev) if self.has_rate[i] else raw
-            out.has_rate[j] = True
+                course0, has_course0 = chi1, True
+            if i >= 0:
+                vx0, vy0 = self._v[i][0], self._v[i][1]
+                if vx0 * vx0 + vy0 * vy0 > v2_min and moving:
+                    raw = wrap_angle(chi1 - math.atan2(vy0, vx0)) / dt
+                    prev = self._rate[i]
+                    rate, has_rate = (prev + a * (raw - prev) if self._has_rate[i] else raw), True
+            out._rate.append(rate)
+            out._has_rate.append(has_rate)
+            out._course0.append(course0)
+            out._has_course0.append(has_course0)
         return out
 
     def turn_rates(self) -> np.ndarray:
         """The tracks' rates where known and at least :data:`TURN_RATE_MIN` in magnitude, else 0, rad/s (I,)."""
-        return np.where(self.has_rate & (np.abs(self.rate) >= TURN_RATE_MIN), self.rate, 0.0)
+        return np.array(
+            [r if h and abs(r) >= TURN_RATE_MIN else 0.0 for r, h in zip(self._rate, self._has_rate)], float
+        )
 
     def course_changes(self) -> np.ndarray:
         """The tracks' ground tracks less their first ones, wrapped to (-pi, pi], rad (I,); 0 where either is
         unknown (slower than :data:`TRACK_SPEED_MIN` horizontally)."""
-        out = np.zeros(len(self.s))
         v2_min = TRACK_SPEED_MIN * TRACK_SPEED_MIN
-        for j in range(len(self.s)):
-            vx, vy = float(self.v[j, 0]), float(self.v[j, 1])
-            if self.has_course0[j] and vx * vx + vy * vy > v2_min:
-                out[j] = wrap_angle(math.atan2(vy, vx) - float(self.course0[j]))
-        return out
+        out = []
+        for (vx, vy, _), c0, has in zip(self._v, self._course0, self._has_course0):
+            out.append(wrap_angle(math.atan2(vy, vx) - c0) if has and vx * vx + vy * vy > v2_min else 0.0)
+        return np.array(out, float)
 
     def get_state(self) -> list[float]:
         """Hidden state, shape (:data:`STATE_LEN`,): the count, the time, then per track the relative
         position, the velocity, the rate, the has-rate flag, the first course and its flag (unused tracks
         zero)."""
-        out = np.zeros(STATE_LEN)
-        n = len(self.s)
-        out[0], out[1] = n, self.t
-        rows = out[2:].reshape(MAX_TRACKS, _PER_TRACK)
-        rows[:n, 0:3], rows[:n, 3:6], rows[:n, 6], rows[:n, 7] = self.s, self.v, self.rate, self.has_rate
-        rows[:n, 8], rows[:n, 9] = self.course0, self.has_course0
-        return out.tolist()
+        out = [float(len(self._s)), self.t]
+        for row in zip(self._s, self._v, self._rate, self._has_rate, self._course0, self._has_course0):
+            out += [*row[0], *row[1], row[2], float(row[3]), row[4], float(row[5])]
+        return out + [0.0] * (STATE_LEN - len(out))
 
     def set_state(self, s: list[float]) -> None:
         """Restore :meth:`get_state`; a wrong length or value raises ValueError naming the entry."""
@@ -206,6 +243,6 @@ class TrafficTracks:
                 k = int(np.flatnonzero((flags != 0.0) & (flags != 1.0))[0])
                 raise ValueError(f"traffic track {k} {what} = {float(flags[k])!r}: must be 0 or 1")
         self.t = float(a[1])
-        self.s, self.v = rows[:, 0:3].copy(), rows[:, 3:6].copy()
-        self.rate, self.has_rate = rows[:, 6].copy(), rows[:, 7] == 1.0
-        self.course0, self.has_course0 = rows[:, 8].copy(), rows[:, 9] == 1.0
+        self._s, self._v = rows[:, 0:3].tolist(), rows[:, 3:6].tolist()
+        self._rate, self._has_rate = rows[:, 6].tolist(), (rows[:, 7] == 1.0).tolist()
+        self._course0, self._has_course0 = rows[:, 8].tolist(), (rows[:, 9] == 1.0).tolist()
