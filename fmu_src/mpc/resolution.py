@@ -19,7 +19,8 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
    * overtaking: pass on the right;
    * converging from the left, or being overtaken: we have the right of way and hold course and
      speed, until the time to loss of well clear falls to :attr:`ResolutionSettings.stand_on_time`
-     with the conflict still there (the other has not given way): then we act, to either side (an
+     with the conflict still there and the other not giving way (judged on its manoeuvre: its turn,
+     or the line it turned onto, :func:`_others_give_way`): then we act, to either side (an
      overtaken aircraft never by descending; its speed candidates stay in the airspeed band);
 
 4. **the choice**: the kinds in :attr:`ResolutionSettings.priority` (heading, vertical, speed);
@@ -648,7 +649,7 @@ def _others_give_way(
             continue
         if not abs(float(change[i])) >= GAVE_WAY_COURSE_CHANGE:
             return False
-        t_c, q = horizontal_cpa(rel, v_intr_n[i] - v_mission)
+        _, q = horizontal_cpa(rel, v_intr_n[i] - v_mission)
         qn, qe = float(q[0]), float(q[1])
         along, right = qn * math.cos(chi) + qe * math.sin(chi), -qn * math.sin(chi) + qe * math.cos(chi)
         side_ok = along < 0.0 if classes[i] == int(EncounterClass.CONVERGING_LEFT) else right > 0.0
