@@ -33,9 +33,11 @@ import numpy as np
 if __package__ in (None, "") and str(Path(__file__).resolve().parent.parent) not in sys.path:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from fmu_src.fmi.config import build_controller  # noqa: E402
+from fmu_src.fmi.config import build_controller, controller_config  # noqa: E402
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES, MAX_OBSTACLES, by_causality  # noqa: E402
 from fmu_src.mpc.avoidance import N_OBS_FIELDS  # noqa: E402
+from fmu_src.mpc.gate import measurement_problem  # noqa: E402
+from fmu_src.mpc.slots import COLUMN_RANGES, OBSTACLE_KINDS  # noqa: E402
 from fmu_src.mpc.status import Status, status_label  # noqa: E402
 from plant.dynamics import rotation_nb  # noqa: E402
 from plant.integrators import RigidBodyPlant  # noqa: E402
@@ -49,9 +51,12 @@ SPEED = 75.0  #: m/s
 SQUARE = [(8000.0, 0.0), (8000.0, 8000.0), (0.0, 8000.0), (0.0, 0.0)]
 MAX_BURST = 10  #: samples (1 s)
 RECOVERY_LIMIT = 10  #: clean samples (1 s) within which status 0 must be back
-#: After a phantom obstacle (plausible data, not corrupt) the aircraft has really manoeuvred
-#: hard: a usable solve (status 0 or 1) within 1 s, status 0 within this many samples (2 s).
-PHANTOM_LIMIT = 20
+#: After a plausible burst (a phantom obstacle, reachable states) the aircraft may really have
+#: manoeuvred hard: it is back in its envelope within this many clean samples, and from then on
+#: status 0 is back within RECOVERY_LIMIT.
+PLAUSIBLE_ENVELOPE_LIMIT = 50
+#: Clean samples waited for a recovery before the burst is counted as not recovered (30 s).
+WAIT_LIMIT = 300
 INTRUDER_PERIOD = 60.0  #: s between head-on intruders
 INTRUDER_RANGE = 7000.0  #: m, where an intruder starts, ahead on the current heading
 SAFETY = 150.0  #: m
@@ -229,6 +234,15 @@ class FmuDriver:
 class FuzzReport:
     """What a fuzzed flight measured.
 
+    Every burst is one of two classes (:func:`burst_class`):
+
+    * **named** (the bursts issue 11 names): at least one sample non-finite, outside the declared
+      ranges (state or slot), or in range but unreachable from the sample before it with the
+      airframe's own authority (:func:`reachable`); and no phantom obstacle;
+    * **plausible**: a phantom obstacle (an intruder 50 m away, a no-fly sphere around the
+      aircraft: valid slot data no gate can tell from the real thing), or state values the
+      airframe could have reached (into and out of the burst).
+
     Attributes
     ----------
     steps : int
@@ -238,13 +252,16 @@ class FuzzReport:
     glitched_samples : int
         Samples with corrupted inputs.
     recovery : list of int
-        For each burst of corrupt data, clean samples until status 0 (``PHANTOM_LIMIT + 1`` if
-        not within ``PHANTOM_LIMIT``).
+        For each named burst, clean samples until status 0 (``WAIT_LIMIT + 1`` if not within it).
     usable : list of int
         For the same bursts, clean samples until a usable solve (status 0 or 1).
-    phantom_recovery : list of tuple of int
-        For each burst with a phantom obstacle: clean samples until a usable solve (status 0
-        or 1) and until status 0 (``PHANTOM_LIMIT + 1`` if never).
+    reasons : dict
+        Named bursts by their first reason: ``"non-finite or out of range"``, ``"corrupt slot"``,
+        ``"unreachable"``.
+    plausible : list of tuple of int
+        For each plausible burst, clean samples until: a usable solve, status 0, the true aircraft
+        back in the envelope (:func:`in_envelope`), and status 0 counted from then
+        (``WAIT_LIMIT + 1`` for what did not happen).
     status_counts : dict
         Status -> samples.
     bad_outputs : list of str
@@ -258,7 +275,7 @@ class FuzzReport:
     seconds : float
         Wall time.
     examples : list of str
-        Descriptions of the bursts that did not recover (at most 20).
+        Descriptions of the bursts that broke their class's bound (at most 20).
     """
 
     steps: int = 0
@@ -266,7 +283,8 @@ class FuzzReport:
     glitched_samples: int = 0
     recovery: list[int] = field(default_factory=list)
     usable: list[int] = field(default_factory=list)
-    phantom_recovery: list[tuple[int, int]] = field(default_factory=list)
+    reasons: dict = field(default_factory=dict)
+    plausible: list[tuple[int, int, int, int]] = field(default_factory=list)
     status_counts: dict = field(default_factory=dict)
     bad_outputs: list[str] = field(default_factory=list)
     min_separation: float = math.inf
@@ -282,7 +300,9 @@ class FuzzReport:
         self.glitched_samples += other.glitched_samples
         self.recovery += other.recovery
         self.usable += other.usable
-        self.phantom_recovery += other.phantom_recovery
+        for k, n in other.reasons.items():
+            self.reasons[k] = self.reasons.get(k, 0) + n
+        self.plausible += other.plausible
         for k, n in other.status_counts.items():
             self.status_counts[k] = self.status_counts.get(k, 0) + n
         self.bad_outputs += other.bad_outputs
@@ -304,6 +324,94 @@ def _output_ranges() -> dict[str, tuple[float, float]]:
     return out
 
 
+# --- the classes of bursts ------------------------------------------------------------------------
+
+
+def reachable(prev: np.ndarray, x: np.ndarray, dt: float, airframe: AirframeParams) -> bool:
+    """Whether the state ``x`` (12,) can follow ``prev`` (12,) after ``dt`` s with the airframe's own authority.
+
+    Written here from the rigid-body equations, apart from the controller's gate (which allows
+    twice the authority and floors for noise, :mod:`fmu_src.mpc.gate`): with the largest force
+    ``F`` of the limits, the drag ``D`` at the speed reachable and gravity, ``|dv_n| <= a dt`` and
+    ``|p - p_prev - v_n,prev dt| <= a dt^2 / 2`` with ``a = (F + D) / m + g``; per body axis
+    ``|d omega_i| <= (M_i + |J_j - J_k| w^2) / J_i dt`` with ``w`` the largest reachable rate; the
+    rotation angle between the attitudes at most ``max(|omega_prev|, |omega|) dt + alpha dt^2 / 2``.
+    """
+    a = airframe
+    f_max = float(np.max(np.abs(np.concatenate([a.u_min[:3], a.u_max[:3]]))))
+    J = np.array([a.J_xx, a.J_yy, a.J_zz])
+    m_max = np.maximum(np.abs(a.u_min[3:]), np.abs(a.u_max[3:]))
+    R0, R1 = rotation_nb(*prev[EUL]), rotation_nb(*x[EUL])
+    v0, v1 = R0 @ prev[VEL], R1 @ x[VEL]
+    a0 = f_max / a.mass + a.g
+    speed = float(np.linalg.norm(v0)) + a0 * dt
+    acc = (f_max + 0.5 * a.rho * max(a.CdA_x, a.CdA_y, a.CdA_z) * speed**2) / a.mass + a.g
+    if np.linalg.norm(v1 - v0) > acc * dt or np.linalg.norm(x[POS] - prev[POS] - v0 * dt) > 0.5 * acc * dt**2:
+        return False
+    w = float(np.linalg.norm(prev[9:12])) + float(np.max(m_max / J)) * dt
+    alpha = (m_max + np.abs(J[[1, 2, 0]] - J[[2, 0, 1]]) * w * w) / J
+    if np.any(np.abs(x[9:12] - prev[9:12]) > alpha * dt):
+        return False
+    angle = math.acos(min(1.0, max(-1.0, 0.5 * (float(np.trace(R0.T @ R1)) - 1.0))))
+    w_ends = max(float(np.linalg.norm(prev[9:12])), float(np.linalg.norm(x[9:12])))
+    return angle <= w_ends * dt + 0.5 * float(np.linalg.norm(alpha)) * dt**2
+
+
+def _slot_valid(row: np.ndarray) -> bool:
+    """Whether an obstacle slot row (9,) is within its declared values (active 0/1, a known kind, ranges)."""
+    if not np.all(np.isfinite(row)) or row[0] not in (0.0, 1.0) or int(row[1]) != row[1]:
+        return False
+    if int(row[1]) not in OBSTACLE_KINDS:
+        return False
+    return all(lo <= row[2 + i] <= hi for i, (lo, hi) in enumerate(COLUMN_RANGES.values()))
+
+
+def sample_class(
+    x_true: np.ndarray,
+    x_meas: np.ndarray,
+    obs_true: np.ndarray,
+    obs: np.ndarray,
+    last: tuple[float, np.ndarray] | None,
+    t: float,
+    airframe: AirframeParams,
+) -> str:
+    """The class of one glitched sample: ``"non-finite or out of range"``, ``"unreachable"`` (from the
+    last usable measurement ``last = (t, x)``), ``"corrupt slot"``, ``"phantom"`` or ``"plausible"``."""
+    with np.errstate(invalid="ignore"):
+        state_changed = not np.array_equal(x_true, x_meas)
+    reason = "plausible"
+    if state_changed:
+        if measurement_problem(x_meas) is not None:
+            return "non-finite or out of range"
+        if last is not None and not reachable(last[1], x_meas, t - last[0], airframe):
+            return "unreachable"
+    for i in range(obs.shape[0]):
+        if not np.array_equal(obs[i], obs_true[i], equal_nan=True):
+            if not _slot_valid(obs[i]):
+                return "corrupt slot"
+            reason = "phantom"
+    return reason
+
+
+def burst_class(sample_classes: list[str]) -> str:
+    """``"plausible"`` if the burst holds a phantom obstacle or only plausible samples, else its first named reason."""
+    if "phantom" in sample_classes or all(c == "plausible" for c in sample_classes):
+        return "plausible"
+    return next(c for c in sample_classes if c not in ("phantom", "plausible"))
+
+
+def in_envelope(x: np.ndarray, limits) -> bool:
+    """Whether the true state ``x`` (12,) is within the protections' envelope (``fmu_src.mpc.settings.Limits``):
+    body-x speed (the airspeed in calm air), bank, pitch and vertical speed."""
+    v_n = rotation_nb(*x[EUL]) @ x[VEL]
+    return bool(
+        limits.speed_min <= x[3] <= limits.speed_max
+        and abs(x[6]) <= limits.bank_max
+        and abs(x[7]) <= limits.pitch_max
+        and -limits.vs_climb_max <= -v_n[2] <= limits.vs_descent_max
+    )
+
+
 def fly(
     make_driver: Callable[[dict], LibraryDriver | FmuDriver],
     n_bursts: int,
@@ -311,6 +419,10 @@ def fly(
     progress: Callable[[int], None] | None = None,
 ) -> FuzzReport:
     """Fly the square mission with ``n_bursts`` glitch bursts; seeded and deterministic.
+
+    A burst starts only in normal operation (status 0 on the last sample and the aircraft in its
+    envelope), a few samples after the previous one was over: a burst that hit a controller still
+    recovering from the last one would be a longer burst than the issue's.
 
     Parameters
     ----------
@@ -327,7 +439,9 @@ def fly(
     x0[2], x0[3] = -ALT, SPEED
     x0[8] = float(rng.uniform(-math.pi, math.pi))
     plant = RigidBodyPlant(airframe, x0)
-    driver = make_driver(mission_parameters(np.zeros(3)))
+    params = mission_parameters(np.zeros(3))
+    limits = controller_config(params).limits
+    driver = make_driver(params)
     ranges = _output_ranges()
     rep = FuzzReport()
     t0 = time.perf_counter()
@@ -335,10 +449,13 @@ def fly(
     next_intruder = float(rng.uniform(5.0, 20.0))
     k = 0
     speeds = []
-    # Warm up with clean samples, then alternate: burst, clean until recovered (at most 1 s), a gap.
+    # Warm up with clean samples, then alternate: burst, clean until recovered, a gap.
     clean_until = int(rng.integers(20, 40))
     burst: list[Callable] = []
+    classes: list[str] = []
     since_burst = None  # clean samples since the last burst, None when not waiting
+    last_usable = None  # (t, x) of the last measurement the controller could use
+    normal = False  # status 0 on the last sample, with the aircraft in its envelope
     try:
         while rep.bursts < n_bursts or burst or since_burst is not None:
             t = k * TS
@@ -357,20 +474,28 @@ def fly(
                 obs[0] = [1, 0, *p_i, *intruder_v, 0.0]
             x_meas = x_true.copy()
             what = ""
-            if not burst and since_burst is None and k >= clean_until and rep.bursts < n_bursts:
+            start = not burst and since_burst is None and k >= clean_until and rep.bursts < n_bursts
+            if start and normal:
                 length = 1 if rng.random() < 0.4 else int(rng.integers(2, MAX_BURST + 1))
                 stuck = rng.random() < 0.5
                 g = draw_glitch(rng)
                 burst = [g] * length if stuck else [g] + [draw_glitch(rng) for _ in range(length - 1)]
-                phantom = any(b.phantom for b in burst)
-                usable = None
+                classes, usable, solved, back = [], None, None, None
                 rep.bursts += 1
             if burst:
+                obs_true = obs.copy()
                 what = burst.pop(0)(x_meas, obs)
+                classes.append(sample_class(x_true, x_meas, obs_true, obs, last_usable, t, airframe))
                 rep.glitched_samples += 1
                 if not burst:
                     since_burst = 0
                     last_burst = what
+            elif since_burst == 0 and classes and all(c == "plausible" for c in classes) and last_usable is not None:
+                # the way back to the truth is part of the burst
+                if not reachable(last_usable[1], x_meas, t - last_usable[0], airframe):
+                    classes.append("unreachable")
+            if measurement_problem(x_meas) is None:
+                last_usable = (t, x_meas.copy())
             u, status, outs = driver.step(t, x_meas, obs)
             rep.steps += 1
             rep.status_counts[status] = rep.status_counts.get(status, 0) + 1
@@ -382,31 +507,38 @@ def fly(
                 lo, hi = ranges.get(name, (-math.inf, math.inf))
                 if not (math.isfinite(value) and lo <= value <= hi):
                     rep.bad_outputs.append(f"t = {t:.1f} s: {name} = {value!r} outside [{lo}, {hi}] ({what})")
+            env = in_envelope(x_true, limits)
+            normal = status == 0 and env
             if since_burst is not None and not what:
                 since_burst += 1
+                cls = burst_class(classes)
                 if usable is None and status in (0, 1):
                     usable = since_burst
-                if status == 0 or since_burst > PHANTOM_LIMIT:
-                    solved = since_burst if status == 0 else PHANTOM_LIMIT + 1
-                    usable = usable or PHANTOM_LIMIT + 1
-                    if phantom:
-                        rep.phantom_recovery.append((usable, solved))
+                if solved is None and status == 0:
+                    solved = since_burst
+                if back is None and env:
+                    back = since_burst
+                after = solved if cls != "plausible" else (None if back is None or not normal else since_burst)
+                if after is not None or since_burst > WAIT_LIMIT:
+                    miss = WAIT_LIMIT + 1
+                    if cls == "plausible":
+                        then = miss if after is None else after - back + 1
+                        rec = (usable or miss, solved or miss, back or miss, then)
+                        rep.plausible.append(rec)
+                        failed = rec[2] > PLAUSIBLE_ENVELOPE_LIMIT or rec[3] > RECOVERY_LIMIT
                     else:
-                        rep.recovery.append(solved)
-                        rep.usable.append(usable)
-                    # the bounds every burst must meet (the README states them): after corrupt
-                    # data solved within 1 s; after a phantom obstacle usable within 1 s and
-                    # solved within 2 s
-                    if phantom:
-                        failed = usable > RECOVERY_LIMIT or solved > PHANTOM_LIMIT
-                    else:
-                        failed = solved > RECOVERY_LIMIT
+                        rep.recovery.append(solved or miss)
+                        rep.usable.append(usable or miss)
+                        rep.reasons[cls] = rep.reasons.get(cls, 0) + 1
+                        failed = (solved or miss) > RECOVERY_LIMIT
                     if failed and len(rep.examples) < 20:
-                        rep.examples.append(f"seed {seed}, t = {t:.1f} s, after {last_burst}: status {status}")
+                        rep.examples.append(
+                            f"seed {seed}, t = {t:.1f} s, {cls} burst ending with {last_burst}: status {status}"
+                        )
                     since_burst = None
                     clean_until = k + 1 + int(rng.integers(3, 15))
                     if progress is not None:
-                        progress(len(rep.recovery))
+                        progress(len(rep.recovery) + len(rep.plausible))
             plant.step(u, TS)
             xt = plant.x
             speed = float(np.linalg.norm(rotation_nb(*xt[EUL]) @ xt[VEL]))
@@ -420,40 +552,45 @@ def fly(
     return rep
 
 
+def _pct(a: np.ndarray) -> str:
+    """p50 / p90 / p99 / max of integer samples, as text."""
+    return " / ".join(f"{np.percentile(a, q):.0f}" for q in (50, 90, 99)) + f" / {a.max()}" if a.size else "-"
+
+
 def recovery_table(rep: FuzzReport) -> str:
-    """Markdown table of the counts and the recovery-time distribution."""
+    """Markdown table of the counts and the recovery-time distributions."""
     r = np.array(rep.recovery, int)
-    ok = r[r <= RECOVERY_LIMIT]
-    ph = np.array(rep.phantom_recovery, int).reshape(-1, 2)
+    us = np.array(rep.usable, int)
+    ph = np.array(rep.plausible, int).reshape(-1, 4)
+    reasons = ", ".join(f"{k}: {n}" for k, n in sorted(rep.reasons.items()))
     lines = [
         "| quantity | value |",
         "|---|---|",
         f"| controller samples | {rep.steps} |",
         f"| glitch bursts (1-{MAX_BURST} samples) | {rep.bursts} |",
         f"| glitched samples | {rep.glitched_samples} |",
-        f"| bursts of corrupt or out-of-envelope data recovered to status 0 within {RECOVERY_LIMIT * TS:g} s "
-        f"| {ok.size} of {r.size} |",
-        f"| the same: a usable solve (0 or 1) within {RECOVERY_LIMIT * TS:g} s, status 0 within "
-        f"{PHANTOM_LIMIT * TS:g} s | {int(np.sum(np.array(rep.usable, int) <= RECOVERY_LIMIT))}, "
-        f"{int(np.sum(r <= PHANTOM_LIMIT))} of {r.size} (slowest to status 0: {r.max() if r.size else 0} samples) |",
-        "| recovery after the burst, samples of 0.1 s: p50 / p90 / p99 / max | "
-        + (" / ".join(f"{np.percentile(ok, q):.0f}" for q in (50, 90, 99)) + f" / {ok.max()}" if ok.size else "-")
-        + " |",
-        "| bursts with a phantom obstacle (an intruder 50 m away, a no-fly sphere around the aircraft): usable "
-        "solve (0 or 1) within 1 s, status 0 within "
-        f"{PHANTOM_LIMIT * TS:g} s | {int(np.sum(ph[:, 0] <= RECOVERY_LIMIT))}, "
-        f"{int(np.sum(ph[:, 1] <= PHANTOM_LIMIT))} "
-        f"of {len(ph)} (status 0 after p50 {np.median(ph[:, 1]) if len(ph) else 0:.0f}, max "
-        f"{ph[:, 1].max() if len(ph) else 0} samples) |",
+        f"| named bursts ({reasons}) | {r.size} |",
+        f"| named bursts back to status 0 within {RECOVERY_LIMIT * TS:g} s of clean input | "
+        f"{int(np.sum(r <= RECOVERY_LIMIT))} of {r.size} (a usable solve within {RECOVERY_LIMIT * TS:g} s: "
+        f"{int(np.sum(us <= RECOVERY_LIMIT))}) |",
+        f"| clean samples (0.1 s) to status 0 after them: p50 / p90 / p99 / max | {_pct(r)} |",
+        f"| plausible bursts (phantom obstacles, reachable states) | {len(ph)} |",
+        f"| plausible: aircraft back in its envelope within {PLAUSIBLE_ENVELOPE_LIMIT * TS:g} s, then status 0 "
+        f"within {RECOVERY_LIMIT * TS:g} s | {int(np.sum(ph[:, 2] <= PLAUSIBLE_ENVELOPE_LIMIT))}, "
+        f"{int(np.sum(ph[:, 3] <= RECOVERY_LIMIT))} of {len(ph)} |",
+        f"| plausible, clean samples to: a usable solve / status 0 / back in the envelope / status 0 from then "
+        f"(p50 / p90 / p99 / max) | {_pct(ph[:, 0])}; {_pct(ph[:, 1])}; {_pct(ph[:, 2])}; {_pct(ph[:, 3])} |",
         f"| outputs non-finite or outside their declared range | {len(rep.bad_outputs)} |",
         f"| smallest true separation from the head-on intruders | {rep.min_separation:.1f} m |",
         f"| true ground speed, min / max | {rep.speed_range[0]:.1f} / {rep.speed_range[1]:.1f} m/s |",
         f"| largest altitude deviation | {rep.max_altitude_error:.1f} m |",
         f"| wall time | {rep.seconds:.1f} s ({1e3 * rep.seconds / max(rep.steps, 1):.2f} ms per sample) |",
     ]
+    ok = r[r <= RECOVERY_LIMIT]
     hist = np.bincount(ok, minlength=RECOVERY_LIMIT + 1)[1:]
     lines.append("")
-    lines.append("| clean samples to status 0 | " + " | ".join(str(i) for i in range(1, RECOVERY_LIMIT + 1)) + " |")
+    steps = " | ".join(str(i) for i in range(1, RECOVERY_LIMIT + 1))
+    lines.append(f"| clean samples to status 0 (named) | {steps} |")
     lines.append("|---" * (RECOVERY_LIMIT + 1) + "|")
     lines.append("| bursts | " + " | ".join(str(int(n)) for n in hist) + " |")
     statuses = ", ".join(f"{k} ({status_label(k)}): {n}" for k, n in sorted(rep.status_counts.items()))

@@ -671,3 +671,41 @@ def test_well_clear_encounters_fly_as_the_python_controller(
     assert set(np.unique(a_nat.signal("status")[1:])) <= {0.0, 1.0}
     pairs = [p for p in run_metrics(nat)["pairs"] if p["kind"] == "intruder"]
     assert pairs and all(not p["loss_of_separation"] and p["min_keepout_excess"] >= 0.0 for p in pairs), pairs
+
+
+def test_believed_glitches_recover_as_python(native: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 11's recovery in C: a bank 1.5 rad off with a -6 rad/s pitch rate, stuck for 0.7 s, is believed
+    before its hold is over, and the true state after it is taken back at once (the gate's previous
+    reference); a velocity glitch of 23 m/s within the gate's bounds, stuck for 0.5 s, makes the aircraft
+    pull up for real, and the envelope rows' recovery funnel lets the solver converge from the climb beyond
+    the limit. Statuses, commands and messages as the Python's at every sample, and both mechanisms used."""
+    from fmu_src.mpc import controller as ctrl_mod
+    from fmu_src.mpc import gate as gate_mod
+
+    used = {"funnel": 0, "back": 0}
+    funnel, check = ctrl_mod.recovery_funnel, gate_mod.MeasurementGate.check
+
+    def counting_funnel(lo, hi, y0, tau):  # noqa: ANN001, ANN202
+        f_lo, f_hi = funnel(lo, hi, y0, tau)
+        used["funnel"] += int(np.any(f_lo != lo) or np.any(f_hi != hi))
+        return f_lo, f_hi
+
+    def counting_check(self, t, x):  # noqa: ANN001, ANN202
+        verdict = check(self, t, x)
+        used["back"] += int("before the last hold" in verdict[1])
+        return verdict
+
+    monkeypatch.setattr(ctrl_mod, "recovery_funnel", counting_funnel)
+    monkeypatch.setattr(gate_mod.MeasurementGate, "check", counting_check)
+
+    def glitch(k, x, wind, raw):  # noqa: ANN001, ANN202
+        if 10 <= k < 17:
+            x[6] += 1.5
+            x[10] = -6.0
+        if 30 <= k < 35:
+            x[3:6] += [-6.3, -13.4, 17.4]
+
+    # (the well-clear layer off, as in the solver-failure test: its turn's unconverged warm starts agree to 1e-7)
+    statuses, _ = _glitched_loop(native, 45, glitch, {"daa_enabled": 0})
+    assert used["funnel"] > 5 and used["back"] >= 1, used
+    assert {0, 4} <= statuses

@@ -56,7 +56,7 @@ DP = ctypes.POINTER(ctypes.c_double)
 MSG = 512
 #: Bytes reserved for one C stage struct (WaypointGuidance is about 1.1 kB).
 OPAQUE = 8192
-GUID_STATE_LEN, GATE_STATE_LEN = 20, 22
+GUID_STATE_LEN, GATE_STATE_LEN = 20, 36
 
 
 class GuidanceConfig(ctypes.Structure):
@@ -215,6 +215,7 @@ def compile_stages(cc: list[str], out: Path) -> ctypes.CDLL:
         "gate_set_state": (c_int, [c_void_p, DP, c_char_p, size_t]),
         "protection_name": (c_char_p, [c_int]),
         "envelope_bounds": (None, [ctypes.POINTER(EnvelopeLimits), c_int, DP, DP, DP]),
+        "recovery_funnel": (None, [c_int, DP, DP, DP, DP]),
         "protection_init": (None, [c_void_p, ctypes.POINTER(Airframe), ctypes.POINTER(EnvelopeLimits), c_double]),
         "protection_command": (c_int, [c_void_p, DP, DP, DP, DP, DP, ctypes.POINTER(c_int)]),
         "body_wind": (None, [DP, c_int, DP, DP]),
@@ -276,6 +277,9 @@ def gate_state_array(s: dict) -> np.ndarray:
         a[0], a[1:13] = 1.0, s["ref_x"]
     a[13:16], a[16], a[17], a[18] = s["ref_v_n"], s["ref_t"], float(s["trusted"]), s["held"]
     a[19], a[20], a[21] = s["turn"], s["last_w"], s["last_t"]
+    if s["prev_x"] is not None:
+        a[22], a[23:35] = 1.0, s["prev_x"]
+    a[35] = s["prev_t"]
     return a
 
 
@@ -967,6 +971,26 @@ def test_envelope_bounds(lib) -> None:
         lib.envelope_bounds(c_limits(lim), n, None if wbx is None else _ptr(wbx), _ptr(lo), _ptr(hi))
         want = prot_mod.envelope_bounds(lim, n, wbx)
         assert same_bits(lo, want[0]) and same_bits(hi, want[1])
+
+
+def test_recovery_funnel(lib) -> None:
+    """recovery_funnel on measured quantities inside, at and far beyond the bands of random bounds: bit for bit."""
+    rng = np.random.default_rng(19)
+    widened = 0
+    for k in range(60):
+        n = int(rng.integers(1, 40))
+        lo = rng.uniform(-20, 0, (n, 4))
+        hi = rng.uniform(10, 40, (n, 4))
+        y0 = [rng.uniform(0, 10, 4), lo[0] - prot_mod.FUNNEL_BAND, rng.normal(size=4) * [60.0, 3.0, 2.0, 40.0]][k % 3]
+        tau = np.cumsum(rng.uniform(0.1, 2.0, n))
+        want = prot_mod.recovery_funnel(lo, hi, y0, tau)
+        if k % 3 == 0:  # within the bounds: nothing moves
+            assert same_bits(want[0], lo) and same_bits(want[1], hi)
+        got_lo, got_hi = lo.copy(), hi.copy()
+        lib.recovery_funnel(n, _ptr(_arr(y0, 4)), _ptr(tau), _ptr(got_lo), _ptr(got_hi))
+        assert same_bits(got_lo, want[0]) and same_bits(got_hi, want[1])
+        widened += int(np.any(want[0] != lo) or np.any(want[1] != hi))
+    assert 10 < widened <= 40  # the far cases widened
 
 
 def test_body_wind_and_wind_problem(lib) -> None:

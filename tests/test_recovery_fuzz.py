@@ -2,9 +2,12 @@
 
 The controller flies in closed loop with the Python plant while its inputs are corrupted in
 seeded random bursts of 1 to 10 samples (``tests/glitch_fuzz.py``): 2,000 bursts through the
-library, 200 through the FMU. Asserted for every burst: status 0 ("solved") is back within
-1 s of clean input, every output is finite and within its declared range, nothing raises,
-and the aircraft itself stays in a sane flight envelope. Then the head-on encounter of the
+library, 200 through the FMU. Asserted for every burst the issue names (non-finite, out of
+range, or unreachable from the samples before it): status 0 ("solved") is back within 1 s of
+clean input; for every plausible one (a phantom obstacle, reachable states): the aircraft is
+back in its envelope within 5 s and status 0 within 1 s from then. Every output is finite and
+within its declared range, nothing raises, and the aircraft itself stays in a sane flight
+envelope. Then the head-on encounter of the
 issue with a glitch just before the intruder is handed over, the solver's own return codes,
 the dual reset, the innovation gate against a real jump, and the wings-level recovery.
 NED world, FRD body, SI units.
@@ -31,16 +34,18 @@ P = AirframeParams()
 
 
 def _assert_fuzz(rep: gf.FuzzReport, n_bursts: int) -> None:
-    assert rep.bursts == n_bursts and len(rep.recovery) + len(rep.phantom_recovery) == n_bursts
-    assert len(rep.recovery) > 0.5 * n_bursts  # most bursts are corrupt data
-    # after corrupt data: status 0 within 1 s of clean input, and a usable solve within 1 s, for
-    # at least 99.5 % of the bursts. Not all: over 10^5 fuzzed samples 3 of 4,676 bursts took
-    # longer (an in-range glitch the airframe could have reached was believed, and the aircraft
-    # really manoeuvred; README, Reliability), so a bound on every burst would only hold by luck.
-    assert np.mean(np.array(rep.recovery) <= gf.RECOVERY_LIMIT) >= 0.995, sorted(rep.recovery)[-5:]
-    assert np.mean(np.array(rep.usable) <= gf.RECOVERY_LIMIT) >= 0.995
-    ph = np.array(rep.phantom_recovery).reshape(-1, 2)
-    assert np.mean((ph[:, 0] <= gf.RECOVERY_LIMIT) & (ph[:, 1] <= gf.PHANTOM_LIMIT)) >= 0.99
+    assert rep.bursts == n_bursts and len(rep.recovery) + len(rep.plausible) == n_bursts
+    assert len(rep.recovery) > 0.4 * n_bursts and len(rep.plausible) > 0.2 * n_bursts  # both classes met
+    assert set(rep.reasons) == {"non-finite or out of range", "corrupt slot", "unreachable"}, rep.reasons
+    # the bursts issue 11 names (non-finite, out of range, or unreachable from the samples before
+    # them by the airframe's own authority): EVERY one back to status 0 within 1 s of clean input
+    assert max(rep.recovery) <= gf.RECOVERY_LIMIT, sorted(rep.recovery)[-5:]
+    assert max(rep.usable) <= gf.RECOVERY_LIMIT
+    # plausible bursts (a phantom obstacle, reachable states) may make the aircraft really manoeuvre:
+    # every one back in its envelope within 5 s, and from then on status 0 within 1 s
+    ph = np.array(rep.plausible).reshape(-1, 4)
+    assert ph[:, 2].max() <= gf.PLAUSIBLE_ENVELOPE_LIMIT and ph[:, 3].max() <= gf.RECOVERY_LIMIT, ph.max(axis=0)
+    assert rep.examples == []
     assert rep.bad_outputs == [], rep.bad_outputs[:5]
     # the aircraft never departed: near its altitude, and its speed (75 m/s commanded) never
     # below 40 m/s or above 100 m/s, although phantom obstacles and believed glitches made it
@@ -345,3 +350,115 @@ def test_gate_holds_a_stuck_attitude_for_the_whole_second() -> None:
         verdict, _ = gate.check(0.1 * k, meas)
         assert verdict == ("reject" if 20 <= k < 30 else "accept"), (k, verdict)
         plant.step(ctrl.step(0.1 * k, x).u, 0.1)
+
+
+# --- the recovery funnel of the envelope rows, and the gate's previous reference --------------------
+
+
+def test_recovery_funnel_by_hand() -> None:
+    """The funnel against hand-computed bounds: 6 m/s, 6 deg, 6 deg and 2.5 m/s bands; 1 m/s^2 back."""
+    from fmu_src.mpc import protection as prot
+
+    tau = np.array([0.1, 2.0, 20.0])
+    lo = np.tile([51.0, -0.7679, -0.5061, -9.5], (3, 1))
+    hi = np.tile([99.0, 0.7679, 0.5061, 9.5], (3, 1))
+    # 46 m/s is within 5 m/s of the 50 m/s limit (the recovery band): nothing moves
+    f_lo, f_hi = prot.recovery_funnel(lo, hi, np.array([46.0, 0.0, 0.0, 0.0]), tau)
+    assert np.array_equal(f_lo, lo) and np.array_equal(f_hi, hi)
+    # 30 m/s and a 20 m/s descent: 30 + 6 + 1 tau, capped at 51; 20 - 2.5 - 1 tau, at least 9.5
+    f_lo, f_hi = prot.recovery_funnel(lo, hi, np.array([30.0, 0.0, 0.0, 20.0]), tau)
+    assert f_lo[:, 0] == pytest.approx([36.1, 38.0, 51.0])
+    assert f_hi[:, 3] == pytest.approx([17.4, 15.5, 9.5])
+    assert np.array_equal(f_lo[:, 1:], lo[:, 1:]) and np.array_equal(f_hi[:, :3], hi[:, :3])
+    # a bank of 1.4 rad: 1.4 - (5 + 1) deg - 0.2 tau, at least 0.7679
+    _, f_hi = prot.recovery_funnel(lo, hi, np.array([75.0, 1.4, 0.0, 0.0]), tau)
+    assert f_hi[:, 1] == pytest.approx([1.4 - math.radians(6.0) - 0.02, 1.4 - math.radians(6.0) - 0.4, 0.7679])
+
+
+@pytest.mark.parametrize(
+    "name, x_set",
+    [("descent 20 m/s", {"v_b_z": 20.0}), ("bank 80 deg", {"phi": 1.4})],
+)
+def test_solved_at_once_far_outside_the_envelope(name: str, x_set: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """From a state far outside the envelope rows (as after a believed glitch made the aircraft
+    manoeuvre) the first sample is solved; without the funnel OSQP fails there (the mechanism)."""
+    from fmu_src.mpc import protection as prot
+
+    def first_statuses():
+        ctrl = build_controller({"wp_count": 1, "wp00_n_x": 20000.0, "wp00_n_z": -1000.0})
+        x = np.r_[0, 0, -1000.0, 75.0, np.zeros(8)]
+        for k, v in x_set.items():
+            x[STATE_NAMES.index(k)] = v
+        plant = RigidBodyPlant(P, x)
+        out = []
+        for k in range(10):
+            res = ctrl.step(0.1 * k, plant.x)
+            out.append(res.status)
+            plant.step(res.u, 0.1)
+        return out
+
+    with_funnel = first_statuses()
+    assert with_funnel[0] == 0 and set(with_funnel) <= {0, 1} and with_funnel[-1] == 0, with_funnel
+    monkeypatch.setattr(prot, "FUNNEL_BAND", np.full(4, 1e9))
+    without = first_statuses()
+    assert without[0] != 0, without
+
+
+def _level(k: int) -> np.ndarray:
+    """Level flight north at 75 m/s, 1000 m, at sample k (0.1 s)."""
+    return np.r_[7.5 * k, 0.0, -1000.0, 75.0, np.zeros(8)]
+
+
+def test_gate_takes_the_truth_back_after_a_believed_glitch() -> None:
+    """A bank 1.5 rad off with a pitch rate of -6 rad/s, stuck: its own rates make it reachable
+    before the hold is over, so it is believed. The true state that follows is unreachable from
+    it, but reachable from the reference before the hold: it is believed at once (a jump), not
+    held for a second; and the gate goes on accepting the truth."""
+    from fmu_src.mpc.gate import MeasurementGate
+
+    gate = MeasurementGate(P, 10)
+    for k in range(5):
+        assert gate.check(0.1 * k, _level(k))[0] == "accept"
+    verdicts = []
+    for k in range(5, 12):
+        g = _level(k)
+        g[6], g[10] = 1.5, -6.0
+        verdicts.append(gate.check(0.1 * k, g)[0])
+    assert verdicts[0] == "reject" and "accept" in verdicts, verdicts  # held, then believed
+    verdict, why = gate.check(1.2, _level(12))
+    assert verdict == "jump" and "before the last hold" in why
+    assert [gate.check(0.1 * k, _level(k))[0] for k in range(13, 20)] == ["accept"] * 7
+
+
+def test_gate_previous_reference_expires() -> None:
+    """The reference before a hold is kept for PREVIOUS_TIME only: a return after that is held."""
+    from fmu_src.mpc import gate as gate_mod
+
+    gate = gate_mod.MeasurementGate(P, 30)
+    for k in range(5):
+        gate.check(0.1 * k, _level(k))
+    for k in range(5, 25):  # stuck, believed within the (longer) hold, then agreed with for 2 s
+        g = _level(k)
+        g[6], g[10] = 1.5, -6.0
+        gate.check(0.1 * k, g)
+    assert gate.prev_x is not None and 2.4 - gate.prev_t > gate_mod.PREVIOUS_TIME
+    assert gate.check(2.5, _level(25))[0] == "reject"
+
+
+def test_reachable_accepts_real_flight_and_refuses_jumps() -> None:
+    """The fuzz's own reachability (1x the authority) holds for every sample of the plant flown at
+    full authority, and refuses a 100 m position jump and a 10 m/s velocity jump in 0.1 s."""
+    rng = np.random.default_rng(8)
+    prev = None
+    for k, x in _violent_flight(rng, 0.3, 0.1):
+        if prev is not None:
+            assert gf.reachable(prev, x, 0.1, P), k
+        prev = x.copy()
+    assert k > 50
+    moved = prev.copy()  # on at its own velocity: reachable
+    moved[POS] += 0.1 * (rotation_nb(*prev[EUL]) @ prev[VEL])
+    assert gf.reachable(prev, moved, 0.1, P)
+    jumped, fast = moved.copy(), moved.copy()
+    jumped[0] += 100.0
+    fast[3] += 10.0
+    assert not gf.reachable(prev, jumped, 0.1, P) and not gf.reachable(prev, fast, 0.1, P)

@@ -53,7 +53,16 @@ from fmu_src.mpc.kernels import default as default_kernels
 from fmu_src.mpc.nn import NnModel
 from fmu_src.mpc.plan import PlanMemory
 from fmu_src.mpc.prediction import PredictionModel
-from fmu_src.mpc.protection import SLACK_UNIT, SLACK_WEIGHT, SOFT_INDEX, SOFT_RATE, EnvelopeProtection, envelope_bounds
+from fmu_src.mpc.protection import (
+    SLACK_UNIT,
+    SLACK_WEIGHT,
+    SOFT_INDEX,
+    SOFT_RATE,
+    EnvelopeProtection,
+    envelope_bounds,
+    envelope_quantities,
+    recovery_funnel,
+)
 from fmu_src.mpc.qp import LtvMpcQp, OsqpStatus, QpResult
 from fmu_src.mpc.sdc import position_attitude_jacobian
 from fmu_src.mpc.settings import PLAN_POINTS, ConfigError, ControllerConfig
@@ -205,6 +214,8 @@ class MpcController:
         self._gate = MeasurementGate(p, min(math.ceil(GATE_HOLD_TIME / self.Ts - 1e-9), self.N - 2))
         # Plan steps flown open loop at most while the gate holds measurements.
         self._m_check = self.grid.node_after((self._gate.max_hold + 1) * self.Ts)
+        # The envelope rows' quantities measured this sample (set by step before any bound is written).
+        self._envelope_now: np.ndarray | None = None
         self.guidance: WaypointGuidance | None = None
         self.reset_state()
 
@@ -257,9 +268,13 @@ class MpcController:
         its x component moves the speed bounds so that they bound the airspeed. :meth:`_solve`
         calls this at every pass with the wind at the attitudes of the plan it linearises along
         (:meth:`_set_envelope`), in both speed modes, after (and over) the references' call at
-        their own attitudes.
+        their own attitudes. Far outside a bound the bounds are the recovery funnel from this
+        sample's measurement (:func:`fmu_src.mpc.protection.recovery_funnel`).
         """
-        self.qp.set_soft_bounds(*envelope_bounds(self.config.limits, self.N, None if wind_b is None else wind_b[:, 0]))
+        lo, hi = envelope_bounds(self.config.limits, self.N, None if wind_b is None else wind_b[:, 0])
+        if self._envelope_now is not None:  # far outside a bound, the bound starts from the aircraft
+            lo, hi = recovery_funnel(lo, hi, self._envelope_now, self.tau)
+        self.qp.set_soft_bounds(lo, hi)
 
     def _set_envelope(self, plan: np.ndarray, wind_n: np.ndarray | None) -> np.ndarray | None:
         """The envelope rows along the linearisation plan ``plan`` (N + 1, 12), in the wind ``wind_n`` (3,) or None.
@@ -412,6 +427,7 @@ class MpcController:
         g.update(x[POS], wind)
         R_nb = rotation_nb(*x[EUL])
         v_n = R_nb @ x[VEL]
+        self._envelope_now = envelope_quantities(x, v_n)
         psi_cmd, z_target, xtrack = g.commands(x[POS], v_n, float(x[I_PSI]))
         enc = self.keepout.observe(obstacles, x[POS])
         enc.messages.extend(wind_msgs)

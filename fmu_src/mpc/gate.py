@@ -20,7 +20,19 @@ rates: the rotation angle is at most the integral of the angular speed, bounded 
 interval from the rates of the held measurements (where those rates are themselves
 plausible). In normal flight a pitch stuck 1 rad off stays rejected for the whole second of
 the hold; only when the aircraft really spins near its full authority can a 1 rad error be
-reached within a hold. Checking held measurements against the QP's plan flown open loop was
+reached within a hold.
+
+A stuck glitch can still be believed: its own body rates, or the time its hold took, can make it
+reachable before the hold is over (measured in the glitch fuzz: a bank 1.5 rad off with a pitch
+rate of -6 rad/s, accepted at its third sample). The true state that follows is then unreachable
+from the glitch and was held for the whole second. So when a measurement is accepted after a
+hold, the reference it replaced is kept as the *previous* one, for up to :data:`PREVIOUS_TIME`
+after its own time. A measurement that the current reference rejects but the previous one reaches
+is believed at once, as a jump (the controller starts afresh), and the two references swap: the
+gate cannot tell which of the two is the truth, so it keeps both hypotheses, and whichever the
+measurements continue wins.
+
+Checking held measurements against the QP's plan flown open loop was
 measured and rejected: when that plan diverges from the aircraft (after a failed solve), it
 locks the true state out and the aircraft departs.
 """
@@ -40,6 +52,10 @@ from plant.state import EUL, I_PHI, I_PSI, I_THETA, N_X, POS, RATE, STATE_NAMES,
 COS_THETA_MIN = 0.02
 #: Longest run of measurements the innovation gate rejects in a row, s (then it believes them).
 GATE_HOLD_TIME = 1.0
+#: How long after its time the reference before an accepted-after-a-hold measurement is kept, s: the
+#: truth comes back at most a burst of GATE_HOLD_TIME (and one sample) after it; within this the
+#: bounds from it are those a hold uses anyway, a quarter longer.
+PREVIOUS_TIME = 1.25 * GATE_HOLD_TIME
 #: Floors of the gate, for noise: position m, NED velocity m/s, attitude rad, body rates rad/s.
 FLOOR_POSITION, FLOOR_VELOCITY, FLOOR_ATTITUDE, FLOOR_RATE = 20.0, 5.0, 0.3, 1.0
 _STATE_MIN = np.array([s.min for s in STATES])
@@ -139,6 +155,9 @@ class MeasurementGate:
         self.turn = 0.0
         self.last_w = 0.0
         self.last_t = 0.0
+        # The reference before the last accepted-after-a-hold measurement, and its time, s (None: none).
+        self.prev_x: np.ndarray | None = None
+        self.prev_t = 0.0
 
     def check(self, t: float, x: np.ndarray) -> tuple[str, str]:
         """Judge a usable measurement ``x`` (12,) at time ``t`` s.
@@ -158,8 +177,17 @@ class MeasurementGate:
         if self.ref_x is not None and dt > 0.0:
             why, rates_ok, turn = self._inconsistency(x, R, v_n, t)
         if self.ref_x is not None and dt > 0.0 and not why:
+            held = self.held
+            prev = (self.ref_x, self.ref_t)
             self._take(t, x, R, v_n, trusted=True)
+            if held > 0:  # believed after a hold: the reference it replaced may have been the truth
+                self.prev_x, self.prev_t = prev
             return "accept", ""
+        if why and self.trusted and self._reaches_previous(t, x, R, v_n):
+            prev = (self.ref_x, self.ref_t)
+            self._take(t, x, R, v_n, trusted=True)
+            self.prev_x, self.prev_t = prev
+            return "jump", f"{why}; reachable from the reference before the last hold"
         if why and self.trusted and self.held < self.max_hold:
             self.held += 1
             if rates_ok:  # its rates bound the turn up to now: the next check starts from here
@@ -172,6 +200,23 @@ class MeasurementGate:
         self.ref_x, self.ref_R, self.ref_v_n = x.copy(), R, v_n
         self.ref_t, self.trusted, self.held = float(t), trusted, 0
         self.turn, self.last_w, self.last_t = 0.0, _norm3(x[RATE]), float(t)
+        if not trusted:  # a believed jump or a first measurement: no hypothesis before it
+            self.prev_x = None
+
+    def _reaches_previous(self, t: float, x: np.ndarray, R: np.ndarray, v_n: np.ndarray) -> bool:
+        """Whether ``x`` at ``t`` s is reachable from the previous reference (while it is kept), as from
+        a fresh reference: the bounds of :meth:`check`, no turn bound carried over. ``R`` and ``v_n``
+        are those of ``x``."""
+        ref, t_ref = self.prev_x, self.prev_t
+        if ref is None or not (t_ref < t <= t_ref + PREVIOUS_TIME):
+            return False
+        now = (self.ref_x, self.ref_R, self.ref_v_n, self.ref_t, self.turn, self.last_w, self.last_t)
+        self.ref_x, self.ref_R, self.ref_t = ref, rotation_nb(*ref[EUL]), t_ref
+        self.ref_v_n = self.ref_R @ ref[VEL]
+        self.turn, self.last_w, self.last_t = 0.0, _norm3(ref[RATE]), t_ref
+        why, _, _ = self._inconsistency(x, R, v_n, t)
+        self.ref_x, self.ref_R, self.ref_v_n, self.ref_t, self.turn, self.last_w, self.last_t = now
+        return not why
 
     def _inconsistency(self, x: np.ndarray, R: np.ndarray, v_n: np.ndarray, t_now: float) -> tuple[str, bool, float]:
         """The first quantity beyond its bound at ``t_now`` s, or ``""``; whether the body rates
@@ -280,6 +325,8 @@ class MeasurementGate:
             "turn": self.turn,
             "last_w": self.last_w,
             "last_t": self.last_t,
+            "prev_x": None if self.prev_x is None else self.prev_x.tolist(),
+            "prev_t": self.prev_t,
         }
 
     def set_state(self, s: dict) -> None:
@@ -291,3 +338,6 @@ class MeasurementGate:
         self.trusted = bool(s["trusted"])
         self.held = int(s["held"])
         self.turn, self.last_w, self.last_t = float(s["turn"]), float(s["last_w"]), float(s["last_t"])
+        prev = s.get("prev_x")
+        self.prev_x = None if prev is None else np.asarray(prev, float)
+        self.prev_t = float(s.get("prev_t", 0.0))

@@ -75,6 +75,18 @@ COMMAND_MARGIN = {"bank": math.radians(0.1), "pitch": math.radians(0.1), "vs": 0
 RECOVER_BAND = {"bank": math.radians(5.0), "pitch": math.radians(5.0), "vs": 2.0, "airspeed": 5.0}
 #: Below this |cos(phi)| the pitching moment is no pitch control: the pitch is not protected there.
 MIN_PITCH_AUTHORITY = 0.2
+#: How far beyond its plan bound the measured quantity must be before the bound follows it (the
+#: recovery funnel of :func:`recovery_funnel`), in :data:`SOFT_INDEX` order (airspeed m/s, bank
+#: rad, pitch rad, vertical speed m/s): :data:`RECOVER_BAND` beyond the limit, so that within the
+#: band, where the command layer brings the quantity back, the plan's bounds never move.
+FUNNEL_BAND = np.array(
+    [RECOVER_BAND["airspeed"], RECOVER_BAND["bank"], RECOVER_BAND["pitch"], RECOVER_BAND["vs"]]
+) + PLAN_MARGIN
+#: Rates at which the funnel's bounds close in on the plan bounds, in :data:`SOFT_INDEX` order
+#: (airspeed m/s^2, bank rad/s, pitch rad/s, vertical speed m/s^2): about a quarter of the
+#: airframe's thrust authority (3.9 m/s^2) and slow attitude and climb changes, which any
+#: aircraft that is outside its envelope can follow.
+FUNNEL_RATE = np.array([1.0, 0.2, 0.1, 1.0])
 
 
 def envelope_bounds(limits: Limits, n: int, wind_b_x: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -109,6 +121,45 @@ def envelope_bounds(limits: Limits, n: int, wind_b_x: np.ndarray | None) -> tupl
         lo[:, 0] += wind_b_x
         hi[:, 0] += wind_b_x
     return lo, hi
+
+
+def envelope_quantities(x: np.ndarray, v_n: np.ndarray) -> np.ndarray:
+    """The quantities of the envelope rows measured now, in :data:`SOFT_INDEX` order, shape (4,).
+
+    ``[v_b_x (m/s), phi (rad), theta (rad), v_n_z (m/s)]`` from the state ``x`` (12,) and its NED
+    velocity ``v_n`` (3,), m/s.
+    """
+    return np.array([x[I_U], x[I_PHI], x[I_THETA], v_n[2]], float)
+
+
+def recovery_funnel(lo: np.ndarray, hi: np.ndarray, y0: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The envelope rows' bounds widened to a funnel from the measured quantities back to the bounds.
+
+    When the aircraft is far outside a bound (an upset, a believed glitch that made it manoeuvre,
+    a phantom obstacle it escaped), the plan cannot meet that bound at the first nodes, and the
+    slacks of a large violation made OSQP run into its iteration cap for seconds (measured: 8 to
+    13 samples after a 1 s burst, with the vertical speed or the airspeed 4 to 35 units outside),
+    with the aircraft already flying back. So a quantity more than :data:`FUNNEL_BAND` beyond its
+    bound gets a bound that starts ``FUNNEL_BAND`` inside the measured value and closes in at
+    :data:`FUNNEL_RATE` until it meets the plan bound: ``lo_j' = min(lo_j, y0 + band + rate tau_j)``
+    and ``hi_j' = max(hi_j, y0 - band - rate tau_j)``. Within the band nothing changes (the bound
+    is then never above ``y0 + band``), and the funnel is continuous in ``y0``.
+
+    Parameters
+    ----------
+    lo, hi : numpy.ndarray, shape (N, 4)
+        The plan bounds (:func:`envelope_bounds`).
+    y0 : numpy.ndarray, shape (4,)
+        The measured quantities (:func:`envelope_quantities`).
+    tau : numpy.ndarray, shape (N,)
+        Times of the nodes 1..N, s.
+
+    Returns
+    -------
+    lo, hi : numpy.ndarray, shape (N, 4)
+    """
+    ramp = FUNNEL_RATE[None, :] * tau[:, None]
+    return np.minimum(lo, (y0 + FUNNEL_BAND)[None, :] + ramp), np.maximum(hi, (y0 - FUNNEL_BAND)[None, :] - ramp)
 
 
 def _second_order_bound(y: float, y_dot: float, limit: float, braking: float, Ts: float) -> float:

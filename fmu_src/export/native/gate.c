@@ -78,6 +78,9 @@ void gate_reset(MeasurementGate *gate)
     gate->trusted = 0;
     gate->held = 0;
     gate->turn = gate->last_w = gate->last_t = 0.0;
+    gate->has_prev = 0;
+    memset(gate->prev_x, 0, sizeof gate->prev_x);
+    gate->prev_t = 0.0;
 }
 
 void gate_init(MeasurementGate *gate, const Airframe *af, int max_hold)
@@ -135,6 +138,7 @@ static void take(MeasurementGate *gate, double t, const double *x, double R[3][3
     gate->turn = 0.0;
     gate->last_w = norm3(x + 9);
     gate->last_t = t;
+    if (!trusted) gate->has_prev = 0; /* a believed jump or a first measurement: no hypothesis before it */
 }
 
 /* MeasurementGate._inconsistency: 1 with `why` when a quantity is beyond its bound; *rates_ok and
@@ -210,6 +214,33 @@ static int inconsistency(const MeasurementGate *gate, const double *xs, double R
     return 0;
 }
 
+/* MeasurementGate._reaches_previous: whether x at t is reachable from the previous reference (while
+ * it is kept), as from a fresh reference. R and v_n are those of x. */
+static int reaches_previous(const MeasurementGate *gate, double t, const double *x, double R[3][3], const double *v_n)
+{
+    if (!gate->has_prev || !(gate->prev_t < t && t <= gate->prev_t + GATE_PREVIOUS_TIME)) return 0;
+    MeasurementGate g = *gate;
+    memcpy(g.ref_x, gate->prev_x, sizeof g.ref_x);
+    rotation_nb(g.ref_x[6], g.ref_x[7], g.ref_x[8], g.ref_R);
+    matvec3_numpy(g.ref_R, g.ref_x + 3, g.ref_v_n);
+    g.ref_t = gate->prev_t;
+    g.turn = 0.0;
+    g.last_w = norm3(g.ref_x + 9);
+    g.last_t = gate->prev_t;
+    char why[8];
+    int rates_ok;
+    double turn;
+    return !inconsistency(&g, x, R, v_n, t, &rates_ok, &turn, why, sizeof why);
+}
+
+/* Keep ref_x / ref_t (before a take) as the previous reference. */
+static void keep_previous(MeasurementGate *gate, const double prev_x[GATE_N_X], double prev_t)
+{
+    gate->has_prev = 1;
+    memcpy(gate->prev_x, prev_x, sizeof gate->prev_x);
+    gate->prev_t = prev_t;
+}
+
 int gate_check(MeasurementGate *gate, double t, const double x[GATE_N_X], char *why, size_t why_size)
 {
     char local[8];
@@ -226,8 +257,21 @@ int gate_check(MeasurementGate *gate, double t, const double x[GATE_N_X], char *
     double turn = 0.0;
     if (gate->has_ref && dt > 0.0) bad = inconsistency(gate, x, R, v_n, t, &rates_ok, &turn, why, why_size);
     if (gate->has_ref && dt > 0.0 && !bad) {
+        int held = gate->held;
+        double prev_x[GATE_N_X], prev_t = gate->ref_t;
+        memcpy(prev_x, gate->ref_x, sizeof prev_x);
         take(gate, t, x, R, v_n, 1);
+        if (held > 0) keep_previous(gate, prev_x, prev_t); /* the reference replaced may have been the truth */
         return GATE_ACCEPT;
+    }
+    if (bad && gate->trusted && reaches_previous(gate, t, x, R, v_n)) {
+        double prev_x[GATE_N_X], prev_t = gate->ref_t;
+        memcpy(prev_x, gate->ref_x, sizeof prev_x);
+        take(gate, t, x, R, v_n, 1);
+        keep_previous(gate, prev_x, prev_t);
+        size_t used = strlen(why);
+        put(why, why_size, &used, "; reachable from the reference before the last hold");
+        return GATE_JUMP;
     }
     if (bad && gate->trusted && gate->held < gate->max_hold) {
         gate->held += 1;
@@ -282,6 +326,9 @@ void gate_get_state(const MeasurementGate *gate, double s[GATE_STATE_LEN])
     s[GATE_S_TURN] = gate->turn;
     s[GATE_S_LAST_W] = gate->last_w;
     s[GATE_S_LAST_T] = gate->last_t;
+    s[GATE_S_HAS_PREV] = gate->has_prev ? 1.0 : 0.0;
+    for (int i = 0; i < GATE_N_X; ++i) s[GATE_S_PREV_X + i] = gate->has_prev ? gate->prev_x[i] : 0.0;
+    s[GATE_S_PREV_T] = gate->prev_t;
 }
 
 int gate_set_state(MeasurementGate *gate, const double s[GATE_STATE_LEN], char *msg, size_t msg_size)
@@ -289,13 +336,16 @@ int gate_set_state(MeasurementGate *gate, const double s[GATE_STATE_LEN], char *
     static const char *const field[GATE_STATE_LEN] = {
         "ref_x is set", "ref_x[0]", "ref_x[1]", "ref_x[2]", "ref_x[3]", "ref_x[4]", "ref_x[5]", "ref_x[6]",
         "ref_x[7]", "ref_x[8]", "ref_x[9]", "ref_x[10]", "ref_x[11]", "ref_v_n[0]", "ref_v_n[1]", "ref_v_n[2]",
-        "ref_t", "trusted", "held", "turn", "last_w", "last_t"};
+        "ref_t", "trusted", "held", "turn", "last_w", "last_t", "prev_x is set", "prev_x[0]", "prev_x[1]",
+        "prev_x[2]", "prev_x[3]", "prev_x[4]", "prev_x[5]", "prev_x[6]", "prev_x[7]", "prev_x[8]", "prev_x[9]",
+        "prev_x[10]", "prev_x[11]", "prev_t"};
     const char *allowed = NULL;
     int bad = -1;
     for (int i = 0; i < GATE_STATE_LEN && bad < 0; ++i)
         if (!isfinite(s[i])) bad = i, allowed = "a finite number";
     if (bad < 0 && s[GATE_S_HAS_REF] != 0.0 && s[GATE_S_HAS_REF] != 1.0) bad = GATE_S_HAS_REF, allowed = "0 or 1";
     if (bad < 0 && s[GATE_S_TRUSTED] != 0.0 && s[GATE_S_TRUSTED] != 1.0) bad = GATE_S_TRUSTED, allowed = "0 or 1";
+    if (bad < 0 && s[GATE_S_HAS_PREV] != 0.0 && s[GATE_S_HAS_PREV] != 1.0) bad = GATE_S_HAS_PREV, allowed = "0 or 1";
     if (bad < 0 && (s[GATE_S_HELD] != floor(s[GATE_S_HELD]) || s[GATE_S_HELD] < 0 || s[GATE_S_HELD] > gate->max_hold))
         bad = GATE_S_HELD, allowed = "an integer from 0 to the gate's max_hold";
     if (bad < 0 && s[GATE_S_TURN] < 0.0) bad = GATE_S_TURN, allowed = ">= 0";
@@ -320,5 +370,8 @@ int gate_set_state(MeasurementGate *gate, const double s[GATE_STATE_LEN], char *
     gate->turn = s[GATE_S_TURN];
     gate->last_w = s[GATE_S_LAST_W];
     gate->last_t = s[GATE_S_LAST_T];
+    gate->has_prev = s[GATE_S_HAS_PREV] == 1.0;
+    for (int i = 0; i < GATE_N_X; ++i) gate->prev_x[i] = gate->has_prev ? s[GATE_S_PREV_X + i] : 0.0;
+    gate->prev_t = s[GATE_S_PREV_T];
     return 0;
 }

@@ -23,13 +23,16 @@
 #define GATE_COS_THETA_MIN 0.02
 /* fmu_src/mpc/gate.py GATE_HOLD_TIME: longest run of rejected measurements, s. */
 #define GATE_HOLD_TIME 1.0
+/* fmu_src/mpc/gate.py PREVIOUS_TIME: how long after its time the reference before an
+ * accepted-after-a-hold measurement is kept, s. */
+#define GATE_PREVIOUS_TIME (1.25 * GATE_HOLD_TIME)
 /* fmu_src/mpc/gate.py floors: position m, NED velocity m/s, attitude rad, body rates rad/s. */
 #define GATE_FLOOR_POSITION 20.0
 #define GATE_FLOOR_VELOCITY 5.0
 #define GATE_FLOOR_ATTITUDE 0.3
 #define GATE_FLOOR_RATE 1.0
 /* Length of the state array of gate_get_state / gate_set_state. */
-#define GATE_STATE_LEN 22
+#define GATE_STATE_LEN 36
 /* State layout (as the Python's get_state dict; ref_R is rebuilt from ref_x on set). */
 enum {
     GATE_S_HAS_REF = 0,  /* 1.0: ref_x is a measurement; 0.0: None (ref_x entries 0.0) */
@@ -40,7 +43,10 @@ enum {
     GATE_S_HELD = 18,    /* consecutive rejected measurements (an integer as a double) */
     GATE_S_TURN = 19,    /* turn bound since the reference, rad */
     GATE_S_LAST_W = 20,  /* |omega| of the last plausible held measurement, rad/s */
-    GATE_S_LAST_T = 21   /* its time, s */
+    GATE_S_LAST_T = 21,  /* its time, s */
+    GATE_S_HAS_PREV = 22, /* 1.0: prev_x is the reference before the last accepted-after-a-hold one */
+    GATE_S_PREV_X = 23,  /* that reference (12; entries 0.0 without one) */
+    GATE_S_PREV_T = 35   /* its time, s */
 };
 
 /* Verdicts of gate_check (the Python's strings "accept", "reject", "jump"). */
@@ -72,6 +78,9 @@ typedef struct {
     int trusted;
     int held;
     double turn, last_w, last_t;
+    int has_prev;         /* the previous reference (gate.py prev_x is not None) */
+    double prev_x[GATE_N_X];
+    double prev_t;
 } MeasurementGate;
 
 /* Why a measured state x (12) cannot be used, as gate.measurement_problem: returns 1 and writes

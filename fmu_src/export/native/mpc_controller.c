@@ -632,6 +632,7 @@ static void set_speed_bounds(MpcController *c, const double *wind_b /* (N, 3) or
     if (wind_b != NULL)
         for (int j = 0; j < N; ++j) wx[j] = wind_b[j * 3];
     envelope_bounds(&c->cfg.limits, N, wind_b != NULL ? wx : NULL, lo, hi);
+    if (c->has_env_now) recovery_funnel(N, c->env_now, c->tau, lo, hi); /* far outside: from the aircraft */
     mpc_qp_set_soft_bounds(&c->qp, lo, hi);
 }
 
@@ -686,6 +687,8 @@ void ctrl_step(MpcController *c, double t, const double x[12], const double *obs
     double R[3][3], v_n[3];
     rotation_nb(x[6], x[7], x[8], R);
     matvec3_numpy(R, x + 3, v_n);
+    c->env_now[0] = x[3], c->env_now[1] = x[6], c->env_now[2] = x[7], c->env_now[3] = v_n[2];
+    c->has_env_now = 1;
     double psi_cmd, z_target, xtrack;
     guidance_commands(g, x, v_n, x[8], &psi_cmd, &z_target, &xtrack);
     /* 4. obstacles, and the remain-well-clear stage on their moving traffic */

@@ -118,6 +118,8 @@ typedef struct {
     WaypointGuidance guidance;
     DaaStage daa; /* the remain-well-clear stage and its hysteresis (daa.h) */
     /* scratch of one sample */
+    int has_env_now;   /* env_now holds this sample's measurement (controller.py _envelope_now) */
+    double env_now[4]; /* the envelope rows' quantities measured (protection.envelope_quantities) */
     double Ad[CTRL_N][12][12], Bd[CTRL_N][12][6], e[CTRL_N][12], e_aff[CTRL_N][12];
     double A[CTRL_N][12][12], B7[CTRL_N][12][7], Ad7[CTRL_N][12][12], Bd7[CTRL_N][12][7];
 } MpcController;

@@ -36,6 +36,23 @@ void envelope_bounds(const EnvelopeLimits *lim, int n, const double *wind_b_x, d
     }
 }
 
+void recovery_funnel(int n, const double y0[4], const double *tau, double *lo, double *hi)
+{
+    const double band[4] = {PROT_RECOVER_BAND_AIRSPEED + PROT_PLAN_MARGIN_AIRSPEED,
+                            PROT_RECOVER_BAND_BANK + PROT_PLAN_MARGIN_BANK,
+                            PROT_RECOVER_BAND_PITCH + PROT_PLAN_MARGIN_PITCH, PROT_RECOVER_BAND_VS + PROT_PLAN_MARGIN_VS};
+    const double rate[4] = {PROT_FUNNEL_RATE_AIRSPEED, PROT_FUNNEL_RATE_BANK, PROT_FUNNEL_RATE_PITCH,
+                            PROT_FUNNEL_RATE_VS};
+    for (int i = 0; i < n; ++i) {
+        for (int k = 0; k < 4; ++k) {
+            double ramp = rate[k] * tau[i];
+            double f_lo = (y0[k] + band[k]) + ramp, f_hi = (y0[k] - band[k]) - ramp;
+            if (f_lo < lo[4 * i + k]) lo[4 * i + k] = f_lo; /* np.minimum */
+            if (f_hi > hi[4 * i + k]) hi[4 * i + k] = f_hi; /* np.maximum */
+        }
+    }
+}
+
 void protection_init(EnvelopeProtection *p, const Airframe *af, const EnvelopeLimits *lim, double Ts)
 {
     memset(p, 0, sizeof *p);

@@ -32,6 +32,13 @@
 #define PROT_RECOVER_BAND_VS 2.0
 #define PROT_RECOVER_BAND_AIRSPEED 5.0
 
+/* FUNNEL_RATE: airspeed m/s^2, bank rad/s, pitch rad/s, vertical speed m/s^2 (FUNNEL_BAND is
+ * RECOVER_BAND plus PLAN_MARGIN). */
+#define PROT_FUNNEL_RATE_AIRSPEED 1.0
+#define PROT_FUNNEL_RATE_BANK 0.2
+#define PROT_FUNNEL_RATE_PITCH 0.1
+#define PROT_FUNNEL_RATE_VS 1.0
+
 /* The protections, as codes of the active list (the Python's names "airspeed", "vs", "bank",
  * "pitch"; protection_name gives them). */
 enum { PROT_AIRSPEED = 0, PROT_VS = 1, PROT_BANK = 2, PROT_PITCH = 3, PROT_N = 4 };
@@ -62,6 +69,9 @@ const char *protection_name(int code);
  * theta (rad), v_n_z (m/s)] at the n nodes; wind_b_x (n, body-x wind at the nodes, m/s; NULL:
  * calm air) moves the airspeed bounds. */
 void envelope_bounds(const EnvelopeLimits *lim, int n, const double *wind_b_x, double *lo, double *hi);
+/* protection.recovery_funnel, in place: lo, hi (n x 4, row-major) widened to the funnel from the
+ * measured quantities y0 [v_b_x (m/s), phi (rad), theta (rad), v_n_z (m/s)] at the node times tau (n, s). */
+void recovery_funnel(int n, const double y0[4], const double *tau, double *lo, double *hi);
 
 /* EnvelopeProtection(airframe, limits, Ts). */
 void protection_init(EnvelopeProtection *p, const Airframe *af, const EnvelopeLimits *lim, double Ts);
