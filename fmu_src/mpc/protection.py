@@ -13,7 +13,10 @@ they come first, the keep-out constraints second and the mission third. They hol
    OSQP's tolerances are relative to the largest numbers of the problem (positions of
    kilometres), so a solution may leave them by a degree or more with a zero slack; and an
    exact penalty far above the keep-out's was measured to slow OSQP without changing the
-   flight (see :data:`SLACK_WEIGHT`).
+   flight (see :data:`SLACK_WEIGHT`). Where the aircraft is far outside a bound (more than
+   :data:`RECOVER_BAND` beyond its limit), the bound starts from the aircraft and closes in
+   (:func:`recovery_funnel`), so that OSQP is not asked for a violation it can only meet with
+   large slacks.
 2. **The command** (:class:`EnvelopeProtection`). Before a command is applied, it is checked
    against the plant's own equations of motion over the next sample, and the one input that
    drives each protected quantity is limited so that the quantity stays within its limit:
