@@ -88,6 +88,16 @@ def _diff(name: str, a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(d)))
 
 
+def _assert_within_tolerance(cosim, ref) -> None:
+    """Every compared plant and controller signal of the libcosim run within TOLERANCE of the master's."""
+    worst = {}
+    for comp, names in (("uav1_plant", PLANT_SIGNALS), ("uav1_controller", CONTROLLER_SIGNALS)):
+        for v in names:
+            worst[v] = _diff(v, cosim.signal(comp, v), ref.signal(v))
+    over = {v: d for v, d in worst.items() if not d <= TOLERANCE[v]}
+    assert not over, f"beyond tolerance: {over}; all: {worst}"
+
+
 # --- the package --------------------------------------------------------------------------
 
 
@@ -299,12 +309,7 @@ def test_libcosim_matches_master_jacobi_within_tolerance(runs, heading_deg):
     assert cosim.signal("uav1_plant", "psi")[0] == pytest.approx(ac.heading, abs=1e-12)
     p_end = np.hypot(cosim.signal("uav1_plant", "p_n_x")[-1], cosim.signal("uav1_plant", "p_n_y")[-1])
     assert p_end > 0.8 * ac.speed * STOP  # and it flew
-    worst = {}
-    for comp, names in (("uav1_plant", PLANT_SIGNALS), ("uav1_controller", CONTROLLER_SIGNALS)):
-        for v in names:
-            worst[v] = _diff(v, cosim.signal(comp, v), ref.signal(v))
-    over = {v: d for v, d in worst.items() if not d <= TOLERANCE[v]}
-    assert not over, f"beyond tolerance: {over}; all: {worst}"
+    _assert_within_tolerance(cosim, ref)
 
 
 def test_libcosim_runs_the_native_build_through_the_ssp(native_fmus, fmus, tmp_path):
@@ -317,12 +322,7 @@ def test_libcosim_runs_the_native_build_through_the_ssp(native_fmus, fmus, tmp_p
     cosim = _run_ssp(scn, native_fmus, tmp_path / "native.ssp")
     ref = _master(_jacobi(scn), fmus)
     assert len(cosim.time) == len(ref.plant) == int(round(STOP / scn.simulation.step)) + 1
-    worst = {}
-    for comp, names in (("uav1_plant", PLANT_SIGNALS), ("uav1_controller", CONTROLLER_SIGNALS)):
-        for v in names:
-            worst[v] = _diff(v, cosim.signal(comp, v), ref.signal(v))
-    over = {v: d for v, d in worst.items() if not d <= TOLERANCE[v]}
-    assert not over, f"beyond tolerance: {over}; all: {worst}"
+    _assert_within_tolerance(cosim, ref)
 
 
 def test_libcosim_is_jacobi_not_gauss_seidel(runs, fmus):
