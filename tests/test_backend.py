@@ -42,16 +42,17 @@ def test_run_records_the_build_that_flew(fmus: dict[str, Path], tmp_path: Path, 
     paths = {b: ensure_fmus(dist, quiet=True, backend=b) for b in ("python", "native")}
     assert paths["python"]["controller"] == fmus["controller"]
     assert paths["native"]["controller"] == dist / "native" / "UavMpcController.fmu"
-    sep = {}
-    for backend in ("auto", "python"):
+    sep, err = {}, {}
+    for backend, quiet in (("auto", []), ("python", ["--quiet"])):
         out = tmp_path / backend
         argv = ["run", "head_on", "--stop-time", "20", "--dist", str(dist), "--out", str(out), "--no-plots"]
-        assert cli.main([*argv, "--backend", backend, "--quiet"]) == 0
+        assert cli.main([*argv, "--backend", backend, *quiet]) == 0
         m = json.loads((out / "head_on" / "metrics.json").read_text())
         assert m["backend"] == ("native" if backend == "auto" else "python")
         sep[backend] = m["pairs"][0]["min_separation"]
-    err = capsys.readouterr().err  # the run names the build it flies
-    assert "(gauss-seidel, plant: fmu, native FMUs)" in err and "(gauss-seidel, plant: fmu, python FMUs)" in err
+        err[backend] = capsys.readouterr().err
+    assert "(gauss-seidel, plant: fmu, native FMUs)" in err["auto"]  # the run names the build it flies
+    assert err["python"] == ""  # --quiet: no progress, no build line (metrics.json records the build)
     # the two builds fly the same encounter (tests/test_native_controller.py holds them within 1e-8 m)
     assert abs(sep["auto"] - sep["python"]) < 1e-6, sep
 

@@ -91,10 +91,12 @@ def main(args: argparse.Namespace) -> int:
     fmus = ensure_fmus_or_none(args.dist, "run", backend)
     if fmus is None:
         return 2
-    print(
-        f"co-simulating '{scn.name}' ({scn.simulation.ordering}, plant: {scn.simulation.plant}, {backend} FMUs) ...",
-        file=sys.stderr,
-    )
+    if not args.quiet:
+        print(
+            f"co-simulating '{scn.name}' ({scn.simulation.ordering}, plant: {scn.simulation.plant}, "
+            f"{backend} FMUs) ...",
+            file=sys.stderr,
+        )
     try:
         result = run(scn, fmus["controller"], fmus["plant"], progress=None if args.quiet else StderrProgress(scn))
     except MasterError as exc:
@@ -115,7 +117,8 @@ def main(args: argparse.Namespace) -> int:
             if args.animate:
                 from orchestrator.animation import animate_run
 
-                print("writing the animation ...", file=sys.stderr)
+                if not args.quiet:
+                    print("writing the animation ...", file=sys.stderr)
                 files.append(animate_run(result, tmp / f"{scn.name}.gif"))
     except (ResultsError, OSError) as exc:
         error("run", exc)
