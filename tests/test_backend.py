@@ -52,7 +52,8 @@ def test_run_records_the_build_that_flew(fmus: dict[str, Path], tmp_path: Path, 
         sep[backend] = m["pairs"][0]["min_separation"]
         err[backend] = capsys.readouterr().err
     assert "(gauss-seidel, plant: fmu, native FMUs)" in err["auto"]  # the run names the build it flies
-    assert err["python"] == ""  # --quiet: no progress, no build line (metrics.json records the build)
+    # --quiet: neither the build line nor progress (metrics.json records the build); a stale FMU's rebuild is said
+    assert "co-simulating" not in err["python"] and " t = " not in err["python"], err["python"]
     # the two builds fly the same encounter (tests/test_native_controller.py holds them within 1e-8 m)
     assert abs(sep["auto"] - sep["python"]) < 1e-6, sep
 
