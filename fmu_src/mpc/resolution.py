@@ -42,6 +42,7 @@ See ``docs/daa.md`` for the reasons behind each number.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -71,6 +72,7 @@ __all__ = [
     "ResolutionState",
     "performance_from_limits",
     "resolve",
+    "rules_allow_well_clear",
 ]
 
 
@@ -594,7 +596,24 @@ def resolve(
         int(ResolutionKind.HEADING): must_right or bool(behind_of.any()),
         int(ResolutionKind.VERTICAL): overtaken,
     }
+    # A candidate that breaks a rule of the air: a left turn head-on or overtaking, a track ahead of a
+    # converging intruder on our right, a descent when overtaken (every intruder in conflict at once).
+    broken = (
+        (must_right & (d_trk < 0.0)) | ~np.broadcast_to(behind_ok, d_trk.shape),
+        overtaken & (d_vs > 0.0),
+        np.zeros(d_gs.shape, bool),
+    )
+    held = (new.kind, new.sense) if state.active else (0, 0)
     for rules_apply in (True, False):
+        if not rules_apply and int(in_conflict.sum()) >= 2:  # several at once: the rules before well clear
+            bands = bands.with_recovery()
+            trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
+            found = _rule_keeping_recovery(bands, d_trk, d_vs, d_gs, settings, state, broken)
+            if found is not None:
+                new.active = True
+                kind, i = found
+                s = int(np.sign([d_trk, -d_vs, d_gs][kind - 1][i]))
+                return _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
         for kind in order:
             if not rules_apply and not relaxed.get(kind, False):
                 continue  # the rules did not restrict this kind: nothing new without them
@@ -606,18 +625,105 @@ def resolve(
     # Recovery: the same bands with the end of the violations and the NMACs.
     bands = bands.with_recovery()
     trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
-    held = (new.kind, new.sense) if state.active else (0, 0)
-    # The rules still pick among recoveries: a candidate that breaks one (a left turn head-on or
-    # overtaking, a track ahead of a converging intruder on our right, a descent when overtaken) must
-    # regain well clear recovery_hysteresis sooner to be taken.
-    broken = (
-        (must_right & (d_trk < 0.0)) | ~np.broadcast_to(behind_ok, d_trk.shape),
-        overtaken & (d_vs > 0.0),
-        np.zeros(d_gs.shape, bool),
-    )
+    # The rules still pick among recoveries: a candidate that breaks one must regain well clear
+    # recovery_hysteresis sooner to be taken.
     kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held, broken)
     s = int(np.sign([d_trk, -d_vs, d_gs][kind - 1][i]))
     return _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
+
+
+def _rule_keeping_recovery(
+    bands: Bands, d_trk, d_vs, d_gs, settings: ResolutionSettings, state: ResolutionState, broken: tuple
+) -> tuple[int, int] | None:
+    """Several intruders in conflict, and no candidate keeps well clear under every rule of the air at once: the
+    candidate, among those that keep every rule, that regains well clear soonest without an NMAC; None when each
+    of them enters the NMAC volume (then :func:`resolve` relaxes the rules).
+
+    The rules of all the intruders in conflict are combined (``broken``, one boolean array per kind: a left turn
+    with a head-on or an overtaken aircraft among them, a track ahead of any one converging from our right, a
+    descent with one overtaking us; a stand-on role restricts nothing), and they go before well clear: a track
+    ahead of an aircraft we must give way to is taken only when every rule-keeping candidate ends in an NMAC.
+    The choice is :func:`_recovery_choice` over the rule-keeping candidates alone; the reference being flown
+    (``state``, when active: its kind, sense and value within half a grid step) is kept while it is one of them,
+    without an NMAC, and regains well clear within :attr:`ResolutionSettings.recovery_hysteresis` of the choice,
+    so that the reference does not follow the soonest regain from sample to sample. The MPC's keep-out stays
+    the hard constraint whatever is chosen here.
+
+    Parameters
+    ----------
+    bands : Bands
+        With the recovery terms (:meth:`Bands.with_recovery`).
+    d_trk, d_vs, d_gs : numpy.ndarray
+        Each band's candidates less the mission's value (rad, m/s NED, m/s).
+    settings : ResolutionSettings
+    state : ResolutionState
+        The previous sample's.
+    broken : tuple of numpy.ndarray of bool
+
+    Returns
+    -------
+    (kind, index) or None
+    """
+    cfg = settings.bands
+    by_kind = {
+        ResolutionKind.HEADING: (bands.track, ~broken[0] & (np.abs(d_trk) <= settings.max_track_change + 1e-9)),
+        ResolutionKind.VERTICAL: (bands.vertical_speed, ~broken[1]),
+        ResolutionKind.SPEED: (bands.ground_speed, ~broken[2]),
+    }
+    if not any((b.feasible & keep & ~b.nmac).any() for k, (b, keep) in by_kind.items() if k in settings.priority):
+        return None
+    trk, vsb, gsb = (dataclasses.replace(b, feasible=b.feasible & keep) for b, keep in by_kind.values())
+    kept = tuple(np.zeros(len(b.values), bool) for b, _ in by_kind.values())
+    held = (state.kind, state.sense) if state.active else (0, 0)
+    kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held, kept)
+    if not state.active or state.kind not in settings.priority:
+        return kind, i
+    k = ResolutionKind(state.kind)
+    band = (trk, vsb, gsb)[k - 1]
+    delta = (d_trk, -d_vs, d_gs)[k - 1]
+    step = (2.0 * math.pi / cfg.n_tracks, cfg.vs_step, cfg.gs_step)[k - 1]
+    gap = np.abs(_wrap(band.values - state.value)) if k == ResolutionKind.HEADING else np.abs(band.values - state.value)
+    j = int(np.argmin(gap))
+    t_best = float((trk, vsb, gsb)[kind - 1].t_regain[i])
+    if (
+        band.feasible[j]
+        and not band.nmac[j]
+        and delta[j] * state.sense > 0.0
+        and gap[j] <= 0.5 * step + 1e-9
+        and band.t_regain[j] <= t_best + settings.recovery_hysteresis
+    ):
+        return int(k), j
+    return kind, i
+
+
+def rules_allow_well_clear(
+    p_own_n: np.ndarray,
+    v_own_n: np.ndarray,
+    p_intr_n: np.ndarray,
+    v_intr_n: np.ndarray,
+    perf: OwnshipPerformance,
+    settings: ResolutionSettings,
+    wind_n: np.ndarray | None = None,
+    track_ref: float | None = None,
+    vz_ref: float | None = None,
+    gs_ref: float | None = None,
+) -> bool:
+    """False when two or more intruders are in conflict with the mission's trajectory and no candidate keeps well
+    clear of all of them under all their rules of the air at once (the geometry in which :func:`resolve` puts the
+    rules before well clear, :func:`_rule_keeping_recovery`); True otherwise.
+
+    The question the suite asks at an aircraft's first sample of a conflict (no resolution in progress): there,
+    a loss of well clear is the documented precedence (collision avoidance, then the rules, then well clear), not
+    a failure. The arguments are those of :func:`resolve`.
+    """
+    res, _ = resolve(
+        0.0, p_own_n, v_own_n, p_intr_n, v_intr_n, perf, settings, ResolutionState(), wind_n, track_ref, vz_ref, gs_ref
+    )
+    b = res.bands
+    t_each = np.minimum(
+        np.minimum(b.track.t_lowc_each[0], b.vertical_speed.t_lowc_each[0]), b.ground_speed.t_lowc_each[0]
+    )
+    return not (int(np.isfinite(t_each).sum()) >= 2 and res.recovery)
 
 
 def _others_give_way(

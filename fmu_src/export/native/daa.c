@@ -830,6 +830,71 @@ static void recovery_choice(const Ctx *x, int held_kind, int held_sense, int mus
     }
 }
 
+/* The `broken` of resolve for candidate j of the kind of priority rank `rank`: a left turn with must_right, a
+   track ahead of a converging intruder on our right (bo[j] == 0), a descent when overtaken. */
+static int breaks_rule(const Ctx *x, int rank, int j, int must_right, int overtaken, const int *bo)
+{
+    int kind = x->c->priority[rank];
+    double dlt = x->delta[x->b->start[kind - 1] + j]; /* d_trk, -d_vs, d_gs */
+    if (kind == DAA_KIND_HEADING) return (must_right && dlt < 0.0) || (bo && !bo[j]);
+    return kind == DAA_KIND_VERTICAL ? (overtaken && -dlt > 0.0) : 0;
+}
+
+/* _rule_keeping_recovery: recovery_choice over the candidates that keep every rule of the air, when one of them
+   is without an NMAC (1, and the choice); else 0. The recovery terms must be computed. */
+static int rule_keeping_recovery(const Ctx *x, const ResState *st, int must_right, int overtaken, const int *bo,
+                                 int *kind_out, int *i_out)
+{
+    const DaaConfig *c = x->c;
+    const Bands *b = x->b;
+    double best[3] = {INFINITY, INFINITY, INFINITY}, key[3];
+    int held_kind = st->active ? st->kind : 0, held_sense = st->active ? st->sense : 0;
+    int any = 0, found = 0;
+    for (int rank = 0; rank < c->n_priority && !any; ++rank)
+        for (int j = 0; j < b->count[c->priority[rank] - 1] && !any; ++j)
+            any = !breaks_rule(x, rank, j, must_right, overtaken, bo) &&
+                  recovery_key(x, rank, j, held_kind, held_sense, must_right, overtaken, bo, key) && key[0] == 0.0;
+    if (!any) return 0;
+    for (int pass = 0; pass < 4; ++pass) {
+        for (int rank = 0; rank < c->n_priority; ++rank) {
+            int kind = c->priority[rank];
+            for (int j = 0; j < b->count[kind - 1]; ++j) {
+                if (breaks_rule(x, rank, j, must_right, overtaken, bo)) continue;
+                if (!recovery_key(x, rank, j, held_kind, held_sense, must_right, overtaken, bo, key)) continue;
+                if (key[0] != best[0] && pass > 0) continue;
+                if (pass > 1 && !(key[1] <= best[1] + DAA_RECOVERY_TIE)) continue;
+                if (pass > 2 && !(key[2] <= best[2] + DAA_RECOVERY_TIE)) continue;
+                if (pass < 3) {
+                    if (key[pass] < best[pass]) best[pass] = key[pass];
+                } else if (!found) {
+                    *kind_out = kind, *i_out = j, found = 1;
+                }
+            }
+        }
+    }
+    /* the reference being flown, while it keeps the rules, has no NMAC and regains within the hysteresis */
+    int rank_held = -1;
+    for (int rank = 0; rank < c->n_priority; ++rank)
+        if (c->priority[rank] == held_kind) rank_held = rank;
+    if (!held_kind || rank_held < 0) return 1;
+    int k = held_kind - 1, n = b->count[k], s0 = b->start[k], j = 0;
+    double step = held_kind == DAA_KIND_HEADING ? 2.0 * PI / c->n_tracks
+                                                : (held_kind == DAA_KIND_VERTICAL ? c->vs_step : c->gs_step);
+    double g_min = INFINITY;
+    for (int m = 0; m < n; ++m) {
+        double v = b->values[s0 + m];
+        double gap = held_kind == DAA_KIND_HEADING ? fabs(wrap_angle(v - st->value)) : fabs(v - st->value);
+        if (m == 0 || gap < g_min) g_min = gap, j = m;
+    }
+    double t_best = b->t_regain[b->start[*kind_out - 1] + *i_out];
+    int ok = b->feasible[s0 + j] && !breaks_rule(x, rank_held, j, must_right, overtaken, bo);
+    if (held_kind == DAA_KIND_HEADING) ok = ok && fabs(x->delta[s0 + j]) <= c->max_track_change + 1e-9;
+    if (ok && !b->nmac[s0 + j] && x->delta[s0 + j] * held_sense > 0.0 && g_min <= 0.5 * step + 1e-9 &&
+        b->t_regain[s0 + j] <= t_best + c->recovery_hysteresis)
+        *kind_out = held_kind, *i_out = j;
+    return 1;
+}
+
 /* _near_pass_ahead over all n intruders */
 static int near_pass_ahead(const DaaConfig *c, const double v_own[3], int n, const double (*rel)[3],
                            const double (*v)[3])
@@ -921,10 +986,10 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
         done = 1;
     }
     /* 3. stand on while we have the right of way and the other still has time to give way */
-    int must_right = 0, overtaken = 0, any_behind = 0, only_stand_on = 1, any_role = 0;
+    int must_right = 0, overtaken = 0, any_behind = 0, only_stand_on = 1, any_role = 0, n_conflict = 0;
     for (int i = 0; i < n; ++i) {
         if (!in_conflict[i]) continue;
-        any_role = 1;
+        any_role = 1, ++n_conflict;
         if (roles[i] != DAA_ROLE_STAND_ON) only_stand_on = 0;
         if (classes[i] == DAA_CLASS_HEAD_ON || classes[i] == DAA_CLASS_OVERTAKING) must_right = 1;
         if (classes[i] == DAA_CLASS_OVERTAKEN) overtaken = 1;
@@ -992,7 +1057,18 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
             answer(&x, DAA_KIND_NONE, x.chi_ref, x.vz_m, x.gs_m, 0, 0, 0, res);
             done = 1;
         }
-        for (int rules_apply = 1; rules_apply >= 0 && !done; --rules_apply)
+        int held_kind = state->active ? nw.kind : 0, held_sense = state->active ? nw.sense : 0;
+        for (int rules_apply = 1; rules_apply >= 0 && !done; --rules_apply) {
+            if (!rules_apply && n_conflict >= 2) { /* several at once: the rules before well clear */
+                int kind, i;
+                recovery_terms(&b, c);
+                if (rule_keeping_recovery(&x, state, must_right, overtaken, bo, &kind, &i)) {
+                    nw.active = 1;
+                    apply_candidate(&x, &nw, kind, i, (int)np_sign(x.delta[b.start[kind - 1] + i]), 1, res);
+                    done = 1;
+                    break;
+                }
+            }
             for (int k = 0; k < n_order && !done; ++k) {
                 int kind = order[k];
                 int relaxed = kind == DAA_KIND_HEADING ? (must_right || any_behind)
@@ -1005,10 +1081,10 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
                     done = 1;
                 }
             }
+        }
         if (!done) {
             nw.active = 1;
             recovery_terms(&b, c);
-            int held_kind = state->active ? nw.kind : 0, held_sense = state->active ? nw.sense : 0;
             int kind, i;
             recovery_choice(&x, held_kind, held_sense, must_right, overtaken, bo, &kind, &i);
             double dlt = x.delta[b.start[kind - 1] + i]; /* d_trk, -d_vs, d_gs */
