@@ -577,6 +577,56 @@ def encounter_metrics(result: RunResult) -> list[dict]:
     return out
 
 
+def rules_before_well_clear(result: RunResult) -> dict[str, float | None]:
+    """Per aircraft that avoids: the time of its first sample of a conflict (its output ``daa_conflict``) if two or
+    more intruders were in conflict there and no manoeuvre kept well clear of all of them under all their rules of
+    the air at once (:func:`fmu_src.mpc.resolution.rules_allow_well_clear`, on the recorded states: the other
+    moving participants within its detection range, straight at their recorded velocities; its mission the active
+    leg's course at its ground speed), else None.
+
+    In that geometry the resolution keeps the rules before well clear (collision avoidance first, then the rules,
+    then well clear: README, Avoidance), so a loss of well clear of that aircraft is the documented precedence and
+    :func:`suite_row` does not require well clear of its pairs.
+    """
+    from fmu_src.fmi.config import controller_config
+    from fmu_src.mpc.daa import DaaStage
+    from fmu_src.mpc.resolution import rules_allow_well_clear
+
+    t = result.time
+    tracks = {ac.name: _aircraft_track(ac) for ac in result.aircraft}
+    intruders = [_object_track(o.name, o.position, t) for o in result.objects if o.role == "intruder"]
+    others = list(tracks.values()) + intruders
+    scenario = {a.name: a for a in result.scenario.aircraft}
+    out: dict[str, float | None] = {}
+    for ac in result.aircraft:
+        conflict = np.flatnonzero(ac.signal("daa_conflict") > 0.5) if ac.avoid else np.zeros(0, int)
+        if not conflict.size:
+            out[ac.name] = None
+            continue
+        k = int(conflict[0])
+        own = tracks[ac.name]
+        cfg = controller_config(controller_parameter_values(ac))
+        air = cfg.mission.speed_mode == SPEED_AIR
+        stage = DaaStage(cfg.daa, cfg.limits, cfg.mission.speed_cmd, air, cfg.airframe.g)
+        scn = scenario[ac.name]
+        p_i = np.array([x.p_n[k] for x in others if x.name != ac.name]).reshape(-1, 3)
+        v_i = np.array([x.v_n[k] for x in others if x.name != ac.name]).reshape(-1, 3)
+        seen = np.hypot(*(p_i - own.p_n[k])[:, :2].T) <= scn.detection_range
+        mission = own.mission_v_n[k]
+        allowed = rules_allow_well_clear(
+            own.p_n[k],
+            own.v_n[k],
+            p_i[seen],
+            v_i[seen],
+            stage.layer.perf,
+            stage.layer.settings,
+            np.array(scn.plant_wind_ned(), float),
+            track_ref=float(np.arctan2(mission[1], mission[0])),
+        )
+        out[ac.name] = None if allowed else float(t[k])
+    return out
+
+
 def run_metrics(result: RunResult) -> dict:
     """Metrics of every aircraft and every pair, plus the run's real-time factor."""
     winds = {a.name: a.plant_wind_ned() for a in result.scenario.aircraft}
@@ -591,6 +641,7 @@ def run_metrics(result: RunResult) -> dict:
         "safety_height": result.scenario.simulation.safety_height,
         "well_clear_expected": result.scenario.simulation.well_clear,
         "pairs": encounter_metrics(result),
+        "rules_before_well_clear": rules_before_well_clear(result),
         "scenario": result.scenario.name,
         "stop_time": float(result.time[-1]),
         "wall_time": result.wall_time,
@@ -799,7 +850,11 @@ def suite_row(m: dict, avoid: bool) -> dict:
     judged = [p for p in moving if p["rule_followed"] is not None]
     broken = [p for p in judged if not _rule_held(p, judged)]
     wc_max = max((p["time_well_clear_violated"] for p in moving), default=None)
-    wc_ok = not m.get("well_clear_expected", True) or not wc_max
+    # Well clear is not required of an aircraft whose first conflict put the rules before it (rules_before_well_clear).
+    excused = {n for n, t in m.get("rules_before_well_clear", {}).items() if t is not None}
+    required = [p for p in moving if not excused & {p["a"], p["b"]}]
+    wc_req = max((p["time_well_clear_violated"] for p in required), default=None)
+    wc_ok = not m.get("well_clear_expected", True) or not wc_req
     if avoid:
         ok = los == 0 and nmac == 0 and reached == total and speed_dev <= SPEED_BAND and unrecovered == 0
         ok = ok and wc_ok and not broken
@@ -813,6 +868,8 @@ def suite_row(m: dict, avoid: bool) -> dict:
         "nmac": nmac,
         "well_clear_violated_max": wc_max,
         "well_clear_expected": m.get("well_clear_expected", True),
+        "well_clear_required_max": wc_req,
+        "rules_before_well_clear": sorted(excused),
         "rules": f"{len(judged) - len(broken)}/{len(judged)}",
         "rules_broken": [f"{p['a']}-{p['b']}: {p['rule']}" for p in broken],
         "min_tau_mod": min(taus, default=None),
@@ -865,7 +922,10 @@ def format_suite(rows: list[dict], avoid: bool) -> str:
             continue
         extra = "-" if r["max_extra_path_percent"] is None else f"{r['max_extra_path_percent']:.1f}"
         cpa = "-" if r["cpa_horizontal"] is None else f"{r['cpa_horizontal']:.0f}/{r['cpa_vertical']:.0f}"
-        wcv = _dash(r["well_clear_violated_max"]) + ("" if r.get("well_clear_expected", True) else " (n/r)")
+        excused = r.get("well_clear_violated_max") and not r.get("well_clear_required_max")
+        wcv = _dash(r["well_clear_violated_max"]) + (
+            " (n/r)" if not r.get("well_clear_expected", True) else (" (rules first)" if excused else "")
+        )
         lines.append(
             f"| {r['scenario']} | {r['aircraft']} | {r['min_separation']:.1f} | {r['loss_of_separation']} "
             f"| {r['nmac']} | {wcv} | {_dash(r['min_tau_mod'])} "
@@ -877,7 +937,9 @@ def format_suite(rows: list[dict], avoid: bool) -> str:
         )
     lines.append(
         "\nWC viol: the longest time a pair spent inside the DO-365 well-clear volume ((n/r): not required, the "
-        "scenario declares a geometry that cannot be kept well clear); min tau_mod: the smallest "
+        "scenario declares a geometry that cannot be kept well clear; (rules first): not required, at the first sample "
+        "of its conflict two or more intruders were in conflict and no manoeuvre kept well clear under all their "
+        "rules at once, and the rules go first); min tau_mod: the smallest "
         "modified tau (0 inside DMOD); HMD: the smallest horizontal miss distance of a pair of aircraft or an "
         "aircraft and an intruder; CPA h/v: horizontal and vertical separation at the closest approach of the "
         "pair with the smallest separation; encounters: per pair, the class the first aircraft saw at detection, "
