@@ -1606,3 +1606,43 @@ def test_daa_recovery_tie_of_the_monte_carlo_encounter_is_decided_alike(lib, mon
         eps = [1e-13, 1e-12, 1e-11, 1e-10][k % 4]
         other, _, _ = _mc_tie_step(lib, eps, rng)
         assert other.kind == want.kind and abs(other.psi_cmd - want.psi_cmd) <= 1e-7, (k, eps, other.psi_cmd)
+
+
+def test_daa_stage_puts_the_rules_of_several_intruders_first_as_python(lib, monkeypatch) -> None:
+    """Several intruders in conflict and no manoeuvre free under all their rules at once (the rule-keeping recovery,
+    ``resolution._rule_keeping_recovery``): the C stage against DaaStage.step on 120 seeded one-sample encounters of
+    two to four intruders (head-on, from either side, overtaken, in calm air and wind), and flown over 120 samples
+    of 1 s through the shipped three_intruders geometry (the reference held from sample to sample, the C stage
+    restored from its state on the way). Discrete outputs equal, references and state bit-identical, and the
+    rule-keeping choice taken in both sets."""
+    from fmu_src.mpc import resolution as res_mod
+
+    taken = []
+    keep = res_mod._rule_keeping_recovery
+    monkeypatch.setattr(res_mod, "_rule_keeping_recovery", lambda *a: taken.append(keep(*a)) or taken[-1])
+    rng = np.random.default_rng(14)
+    stages = {air: _daa_stage(air) for air in (True, False)}
+    exact = total = 0
+    for k in range(120):
+        n = int(rng.integers(2, 5))
+        kinds = [str(g) for g in rng.choice(["head_on", "from_right", "from_left", "overtaken"], n)]
+        wind = None if k % 3 == 0 else rng.uniform(-15.0, 15.0, 3) * [1, 1, 0.0]
+        v_n, psi, psi_cmd, z_target, p_n_z, obs = _random_encounter(rng, kinds, wind)
+        py = stages[bool(k % 2)]
+        py.reset()
+        c = CDaa(lib, py)
+        want = py.step(float(k), v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+        got = c.step(float(k), v_n, psi, psi_cmd, z_target, p_n_z, obs, wind)
+        e, m = _compare_daa(got, want, (k, kinds))
+        assert same_bits(c.state(), daa_state_array(py.get_state())), k
+        exact, total = exact + e, total + m
+    one_sample = sum(x is not None for x in taken)
+    print(f"rule-keeping recovery taken in {one_sample} of 120 samples, {exact} of {total} references bit-identical")
+    assert one_sample >= 10, one_sample
+    assert exact == total
+    taken.clear()
+    three = [([9000.0, 0.0, 0.0], [-75.0, 0.0, 0.0]), ([5250.0, -4900.0, 0.0], [0.0, 70.0, 0.0]),
+             ([3750.0, 3250.0, 0.0], [0.0, -65.0, 0.0])]  # fmt: skip
+    kinds, conflicts = _fly_encounter(lib, three, None, 120, restore_at=20)
+    print(f"three_intruders flown: the rule-keeping recovery taken in {sum(x is not None for x in taken)} samples")
+    assert sum(x is not None for x in taken) >= 5 and any(conflicts) and any(kinds)
