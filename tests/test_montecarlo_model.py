@@ -268,3 +268,27 @@ def test_risk_ratio_interval_covers_the_true_ratio_at_least_95_percent() -> None
         rr = risk_ratio(int(x1.sum()), n, int(x0.sum()), n)
         hits += rr.ci[0] <= keep <= rr.ci[1]
     assert hits / trials >= 0.95
+
+
+def test_the_run_aggregates_count_only_the_pairs_of_an_equipped_aircraft() -> None:
+    """Two intruders that meet (a manoeuvring intruder is an aircraft declared ``avoid = false``) are the same in
+    both runs and nobody's to resolve: their NMAC is no NMAC of the equipped aircraft (all eight of the 2,000-pair
+    run's equipped NMACs and losses of separation were such pairs). Every pair stays in ``pairs_json``."""
+    from orchestrator.montecarlo.rows import metric_columns
+
+    def pair(a, b, avoiding, sep, nmac, los, wc_s):
+        return {"a": a, "b": b, "avoiding": avoiding, "min_separation": sep, "nmac": nmac,
+                "loss_of_separation": los, "time_well_clear_violated": wc_s, "min_tau_mod": 5.0,
+                "horizontal_miss_distance": sep}  # fmt: skip
+
+    pairs = [pair("own", "intruder1", True, 1200.0, False, False, 0.0),
+             pair("own", "intruder2", True, 900.0, False, False, 3.0),
+             pair("intruder2", "intruder1", False, 15.9, True, True, 40.0)]  # fmt: skip
+    m = {"pairs": pairs, "wall_time": 1.0, "real_time_factor": 50.0,
+         "aircraft": {"own": {"speed_cmd": 75.0, "airspeed_max_dev_percent": None}}}  # fmt: skip
+    own_p = np.array([[0.0, 0.0, -1000.0], [75.0, 0.0, -1000.0]])
+    row = metric_columns(m, own_p)
+    assert (row["nmac"], row["loss_of_separation"], row["nmac_pairs"], row["los_pairs"]) == (False, False, 0, 0)
+    assert row["min_separation"] == 900.0 and row["worst_b"] == "intruder2"
+    assert row["loss_of_well_clear"] and row["lowc_pairs"] == 1 and row["time_well_clear_violated"] == 3.0
+    assert len(json.loads(row["pairs_json"])) == 3

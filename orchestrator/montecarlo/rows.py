@@ -2,9 +2,12 @@
 
 The metrics are those of ``uavmpc run`` (:func:`orchestrator.metrics.run_metrics`):
 
-* over every pair with an aircraft (:func:`orchestrator.metrics.encounter_metrics`):
+* over every pair with an aircraft that avoids when equipped (:func:`orchestrator.metrics.encounter_metrics`,
+  ``avoiding``: the ownship, a cooperating UAV; the same pairs in the unequipped run, where ``avoiding``
+  is the declaration, so that the two runs are paired; a pair of two intruders, a manoeuvring one being an
+  aircraft declared ``avoid = false``, is nobody's to resolve and is left out):
   ``min_separation`` (3-D, m), ``nmac``, ``loss_of_separation`` and ``loss_of_well_clear`` (any
-  pair; well clear is DO-365's, for the pairs of two moving participants), ``nmac_pairs``,
+  such pair; well clear is DO-365's, for the pairs of two moving participants), ``nmac_pairs``,
   ``los_pairs``, ``lowc_pairs``, ``time_well_clear_violated`` (the longest, s),
   ``min_tau_mod`` (s), ``min_horizontal_miss`` (m, over the moving pairs);
 * ``worst_*``: every scalar of the pair with the smallest separation (its class as seen by
@@ -90,7 +93,8 @@ def metric_columns(m: dict, own_p_n: np.ndarray, own: str = "own") -> dict:
     own : str
         The ownship's name.
     """
-    pairs = m["pairs"]
+    # Only the pairs an equipped aircraft is part of: two intruders that meet are the same in both runs.
+    pairs = [p for p in m["pairs"] if p["avoiding"]]
     moving = [p for p in pairs if "time_well_clear_violated" in p]
     out: dict = {
         "min_separation": min((p["min_separation"] for p in pairs), default=None),
@@ -121,5 +125,5 @@ def metric_columns(m: dict, own_p_n: np.ndarray, own: str = "own") -> dict:
     out["own_extra_path"] = path - float(own_p_n[-1, 0] - own_p_n[0, 0])
     dev = a.get("airspeed_max_dev_percent")
     out["own_speed_dev_max"] = None if dev is None else dev * a["speed_cmd"] / 100.0
-    out["pairs_json"] = json.dumps(pairs, default=_json_default)
+    out["pairs_json"] = json.dumps(m["pairs"], default=_json_default)
     return {k: _clean(v) for k, v in out.items()}
