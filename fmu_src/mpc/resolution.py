@@ -28,7 +28,9 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
    the free candidate closest to the mission's value on the allowed side, plus
    :attr:`ResolutionSettings.edge_margin` grid steps away from the band edge when those are free too.
    A heading change beyond :attr:`ResolutionSettings.max_track_change` counts as saturated. If the
-   rules leave nothing, the rules yield (any side); if nothing at all is free (well clear is lost, or
+   rules leave nothing with two or more intruders in conflict, the rules go before well clear: the
+   rule-keeping candidate that regains well clear soonest without an NMAC (:func:`_rule_keeping_recovery`).
+   Else, or if each of those has an NMAC, the rules yield (any side); if nothing at all is free (well clear is lost, or
    cannot be kept), the **recovery** candidate: the one, without an NMAC, that regains well clear
    soonest (another kind or side must be :attr:`ResolutionSettings.recovery_hysteresis` sooner);
 5. **hysteresis** (:class:`ResolutionState`): the kind, the side or sense and the reference being
