@@ -1,0 +1,126 @@
+"""A turning intruder seen on the course its turn leads onto, and the resolution it gets.
+
+:func:`fmu_src.mpc.turn_projection.project_turns` against the analytic collision course, and the
+resolution layer (:func:`fmu_src.mpc.resolution.resolve`) against such an intruder from the right: the
+give-way aircraft passes behind the line the intruder turns onto, not behind the one it is leaving; and
+a resolution being flown is held as it is. NED world, SI units, rad.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fmu_src.fmi.config import controller_config
+from fmu_src.mpc.bands import BandSettings, crosses_ahead
+from fmu_src.mpc.encounter import EncounterClass, OwnshipRole
+from fmu_src.mpc.resolution import ResolutionKind, ResolutionSettings, ResolutionState, performance_from_limits, resolve
+from fmu_src.mpc.turn_projection import project_turns
+
+STEP = 2.0 * math.pi / 180  # the track grid's resolution
+_C = controller_config({})
+#: The controller's own performance model (as DaaStage builds it).
+PERF = performance_from_limits(_C.limits, _C.mission.speed_cmd, _C.airframe.g)
+
+
+def _collision_course(rel: np.ndarray, v_own: np.ndarray, speed: float) -> float:
+    """The course (rad) on which an intruder at ``rel`` flying ``speed`` m/s meets an ownship flying ``v_own``:
+    the relative velocity points from it to us, ``v_i = v_own - lam u`` with ``|v_i| = speed`` (the larger root)."""
+    u = rel[:2] / np.linalg.norm(rel[:2])
+    b = float(v_own[:2] @ u)
+    lam = b + math.sqrt(b * b - float(v_own[:2] @ v_own[:2]) + speed * speed)
+    v_i = v_own[:2] - lam * u
+    return math.atan2(v_i[1], v_i[0])
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_an_intruder_turning_toward_us_rolls_out_on_the_collision_course(side: float) -> None:
+    """From a parallel track 2 km to one side, turning toward us at 5 deg/s: projected onto the analytic
+    collision course within one step; mirrored, the same course mirrored."""
+    v_own = np.array([75.0, 0.0, 0.0])
+    rel = np.array([3300.0, side * 2000.0, 0.0])
+    v_i = 75.0 * np.array([math.cos(math.radians(186.0) * side), math.sin(math.radians(186.0) * side), 0.0])
+    rate = np.array([math.radians(5.0) * side])  # to the right from the east (side 1), to the left mirrored
+    got = project_turns(rel[None], v_i[None], rate, v_own, 90.0, STEP)[0]
+    want = _collision_course(rel, v_own, 75.0)
+    assert abs(_wrap(math.atan2(got[1], got[0]) - want)) <= STEP + 1e-9
+    assert math.hypot(got[0], got[1]) == pytest.approx(75.0, rel=1e-12) and got[2] == v_i[2]
+
+
+def test_an_intruder_turning_away_or_flying_straight_keeps_its_course() -> None:
+    """A turn that takes it away (the miss distance grows at once), a zero rate and a stopped intruder: unchanged.
+    A turn limited by the look-ahead stops where the rate takes it within it."""
+    v_own = np.array([75.0, 0.0, 0.0])
+    rel = np.array([[3300.0, 2000.0, 0.0], [3300.0, 2000.0, 0.0], [3000.0, 500.0, 0.0]])
+    v_i = np.array([[-75.0, 0.0, 0.0], [-75.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    rates = np.array([-math.radians(5.0), 0.0, math.radians(3.0)])  # away (left, from the east), straight, stopped
+    assert np.array_equal(project_turns(rel, v_i, rates, v_own, 90.0, STEP), v_i)
+    # at 0.1 deg/s over 90 s at most 9 deg: short of the collision course (about 31 deg away)
+    slow = project_turns(rel[:1], v_i[:1], np.array([math.radians(0.1)]), v_own, 90.0, STEP)[0]
+    turned = _wrap(math.atan2(slow[1], slow[0]) - math.pi)
+    assert 0.0 < turned <= math.radians(9.0) + 1e-9
+
+
+def test_bad_turn_rates_are_named() -> None:
+    with pytest.raises(ValueError, match="turn_rate has 2 values for 1 intruders"):
+        project_turns(np.zeros((1, 3)), np.ones((1, 3)), np.zeros(2), np.ones(3), 90.0, STEP)
+    with pytest.raises(ValueError, match=r"turn_rate_intr = \[nan\]: expected 1 finite numbers"):
+        p_i, v_i = np.array([[3000.0, 2000.0, 0.0]]), np.array([[-75.0, 0.0, 0.0]])
+        resolve(
+            0.0, np.zeros(3), v_i[0], p_i, v_i, PERF, ResolutionSettings(), ResolutionState(), turn_rate_intr=[math.nan]
+        )
+
+
+def _turning_from_the_right():
+    """The shipped turning_intruder 4.5 s after its turn began: 3.3 km ahead, 2 km to our right, course 186 deg
+    and turning right at 3.2 deg/s toward a collision course (about 242 deg)."""
+    v_own = np.array([75.0, 0.0, 0.0])
+    p_i = np.array([[3301.2, 1999.9, 0.0]])
+    v_i = np.array([[-74.65, -7.52, 0.0]])
+    return v_own, p_i, v_i, np.array([math.radians(3.23)])
+
+
+def test_the_give_way_aircraft_plans_behind_where_a_turning_intruder_is_going() -> None:
+    """Converging from the right and turning toward us: on its present (straight) line the right turns cross ahead
+    of it and the layer would go left, ahead of where it is going; with its turn projected the class is still
+    converging from the right (we give way), and the resolution turns right, behind the projected line."""
+    v_own, p_i, v_i, rate = _turning_from_the_right()
+    perf = PERF
+    settings = ResolutionSettings(bands=BandSettings())
+    res, state = resolve(0.0, np.zeros(3), v_own, p_i, v_i, perf, settings, ResolutionState(), turn_rate_intr=rate)
+    assert res.conflict and res.kind == ResolutionKind.HEADING and res.side == 1
+    assert res.encounter_class == EncounterClass.CONVERGING_RIGHT and res.ownship_role == OwnshipRole.GIVE_WAY
+    v_seen = project_turns(p_i, v_i, rate, v_own, settings.bands.look_ahead, STEP)
+    k = int(np.argmin(np.abs(_wrap_arr(res.bands.track.values - res.track_ref))))
+    assert not crosses_ahead(res.bands.track, p_i, v_seen, settings.bands.look_ahead)[k, 0]
+    # on the straight line it is leaving, this sample shows no conflict at all (it passes 2 km to our right)
+    straight, _ = resolve(0.0, np.zeros(3), v_own, p_i, v_i, perf, settings, ResolutionState())
+    assert not straight.conflict
+
+
+def _wrap_arr(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def test_a_held_heading_is_held_as_it_is_while_the_mission_track_moves() -> None:
+    """The mission's track (the guidance's line of sight back to the leg) swings as the resolution carries us off
+    the leg, and turns at a waypoint: the heading being flown stays the same number (not the grid point at the
+    same offset from the moving track), also beyond the 120 deg limit of a new choice while it is free, and also
+    when the mission's track passes it while the intruder still approaches for a near pass."""
+    v_own = np.array([75.0, 0.0, 0.0])
+    p_i, v_i = np.array([[4500.0, 4500.0, 0.0]]), np.array([[0.0, -75.0, 0.0]])  # from the right, CPA in 60 s
+    first, state = resolve(0.0, np.zeros(3), v_own, p_i, v_i, PERF, ResolutionSettings(), ResolutionState())
+    assert first.kind == ResolutionKind.HEADING and not first.recovery and first.side == 1
+    held = first.track_ref
+    for k, shift in enumerate((-0.3, -0.7, -1.5, -40.0, -100.0, 0.0, 60.0)):  # deg, + right
+        res, state = resolve(0.1 * (k + 1), np.zeros(3), v_own, p_i, v_i, PERF, ResolutionSettings(), state,
+                             track_ref=math.radians(shift))  # fmt: skip
+        assert res.kind == ResolutionKind.HEADING and res.track_ref == held, shift
+    assert math.degrees(held) < 60.0  # the last mission track was right of it: held for the near pass
+    assert abs(_wrap(held + math.radians(100.0))) > ResolutionSettings().max_track_change  # held beyond the limit
