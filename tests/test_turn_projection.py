@@ -124,3 +124,66 @@ def test_a_held_heading_is_held_as_it_is_while_the_mission_track_moves() -> None
         assert res.kind == ResolutionKind.HEADING and res.track_ref == held, shift
     assert math.degrees(held) < 60.0  # the last mission track was right of it: held for the near pass
     assert abs(_wrap(held + math.radians(100.0))) > ResolutionSettings().max_track_change  # held beyond the limit
+
+
+def test_closed_loop_against_the_turning_intruder_passes_behind_it() -> None:
+    """The shipped ``turning_intruder`` at library level: the controller and the Python plant fly north at 75 m/s;
+    the intruder, on a parallel track 2 km east flying south, turns right at 5 deg/s from t = 40 s onto the course
+    that meets us (247.4 deg, of its second leg), then flies straight; it never avoids. The physical outcome:
+    the give-way aircraft crosses the intruder's path only where the intruder has already been, is behind it
+    along its track at the closest approach, never enters the keep-out cylinder (152.4 m by 152.4 m) and has no
+    NMAC; in conflict, the outputs say converging from the right and give way. Flown from t = 25 s (straight
+    before: nothing to resolve)."""
+    from fmu_src.fmi.config import build_controller
+    from fmu_src.mpc import well_clear as wc
+    from plant.integrators import RigidBodyPlant
+    from plant.params import AirframeParams
+
+    ts, t0, t1 = 0.1, 25.0, 100.0
+    ctrl = build_controller({"wp_count": 1, "wp00_n_x": 10000.0, "wp00_n_y": 0.0, "wp00_n_z": -1000.0})
+    x0 = np.zeros(12)
+    x0[0], x0[2], x0[3] = 75.0 * t0, -1000.0, 75.0
+    plant = RigidBodyPlant(AirframeParams(), x0)
+    x = plant.x
+    final = math.atan2(-3000.0 - 2000.0, 4217.0 - 6300.0)  # its second leg's course
+    p_i, chi = np.array([9300.0 - 75.0 * t0, 2000.0, -1000.0]), math.pi
+    rows = []
+    for k in range(int(round((t1 - t0) / ts))):
+        t = t0 + ts * k
+        v_i = 75.0 * np.array([math.cos(chi), math.sin(chi), 0.0])
+        raw = np.zeros((8, 9))
+        raw[0] = [1, 0, *p_i, *v_i, 0.0]
+        res = ctrl.step(t, x, raw)
+        x = plant.step(res.u, ts)
+        p_i = p_i + v_i * ts
+        if t >= 40.0 and _wrap(final - chi) > 0.0:
+            chi = min(chi + math.radians(5.0) * ts, final + 2.0 * math.pi)
+        rows.append((*x[0:3], *p_i, *v_i, res.status, res.encounter_class, res.ownship_role, res.daa_conflict))
+    r = np.array(rows, float)
+    own, intr, v_i = r[:, 0:3], r[:, 3:6], r[:, 6:9]
+    assert np.all(np.isin(r[:, 9], (0, 1)))  # solved
+    d = intr - own
+    h, dz = np.hypot(d[:, 0], d[:, 1]), np.abs(d[:, 2])
+    assert np.all((h >= 152.4) | (dz >= 152.4))  # the keep-out cylinder
+    assert not np.any((h < wc.NMAC.horizontal) & (dz < wc.NMAC.vertical))
+    c = r[:, 12] > 0.5
+    assert c.any() and np.all(r[c, 10] == EncounterClass.CONVERGING_RIGHT) and np.all(r[c, 11] == OwnshipRole.GIVE_WAY)
+    k = int(np.argmin(h))
+    u = v_i[k, :2] / np.hypot(*v_i[k, :2])
+    assert float(-d[k, :2] @ u) < 0.0  # behind it along its track at the closest approach
+    # where our path crosses its path, it has been there before us
+    crossings = 0
+    for j in range(0, len(r) - 10, 10):
+        a0, a1 = own[j, :2], own[j + 10, :2]
+        for m in range(0, len(r) - 10, 10):
+            b0, b1 = intr[m, :2], intr[m + 10, :2]
+            den = (a1 - a0)[0] * (b1 - b0)[1] - (a1 - a0)[1] * (b1 - b0)[0]
+            if den == 0.0:
+                continue
+            q = b0 - a0
+            sa = (q[0] * (b1 - b0)[1] - q[1] * (b1 - b0)[0]) / den
+            sb = (q[0] * (a1 - a0)[1] - q[1] * (a1 - a0)[0]) / den
+            if 0.0 <= sa <= 1.0 and 0.0 <= sb <= 1.0:
+                crossings += 1
+                assert m + 10 * sb < j + 10 * sa, (j, m)  # the intruder's time there before ours
+    assert crossings >= 1

@@ -560,13 +560,14 @@ def resolve(
     vertical_first = _crossing_our_level(p_own_n, v_own_n, p_intr_n, v_intr_n, critical, settings)
     away = _away_sense(p_own_n, p_intr_n, v_intr_n, critical)
 
-    # A stand-on resolution is held straight (the number it was chosen as) while the intruder it stands on for
-    # still approaches: we acted at the last moment, with the smallest change that keeps well clear, against one
-    # that does not give way, and have no margin to give back. A give-way resolution, chosen at first sight,
-    # follows the mission's track (the grid point at the same offset) and so relaxes back toward the leg.
+    # A stand-on resolution is held straight (the number it was chosen as) while the traffic still approaching for
+    # a near pass is all traffic we have the right of way over: we acted at the last moment, with the smallest
+    # change that keeps well clear, against aircraft that do not give way, and have no margin to give back. A
+    # resolution that gives way (or turns right head-on), chosen at first sight, follows the mission's track (the
+    # grid point at the same offset) and so relaxes back toward the leg.
     near = _near_passes(p_own_n, v_own_n, p_intr_n, v_intr_n, settings)
     standing = np.isin(geometry_class(v_mission[None, :], v_intr_n, settings.rules), _STAND_ON_CLASSES)
-    hold_straight = bool((near & standing).any())
+    hold_straight = bool(near.any() and standing[near].all())
 
     def try_kind(kind: int, rules_apply: bool, held_only: bool = False) -> tuple | None:
         """The candidate of ``kind`` (index, sense, the held value or None), or None; the one being flown while free."""

@@ -971,12 +971,16 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
         classes[i] = x.conflict ? geometry_class(c, v_mission, v[i]) : 0;
         roles[i] = class_role[classes[i]];
     }
-    x.hold_straight = 0; /* a stand-on resolution is held straight while the one we stand on for approaches */
-    for (int i = 0; i < n && !x.hold_straight; ++i) {
+    /* a stand-on resolution is held straight while all the traffic approaching for a near pass is traffic we
+       have the right of way over */
+    int any_near = 0, all_standing = 1;
+    for (int i = 0; i < n; ++i) {
+        if (!near_pass_one(c, v_own, rel[i], v[i])) continue;
         int k = geometry_class(c, v_mission, v[i]);
-        x.hold_straight = near_pass_one(c, v_own, rel[i], v[i]) &&
-                          (k == DAA_CLASS_CONVERGING_LEFT || k == DAA_CLASS_OVERTAKEN);
+        any_near = 1;
+        all_standing &= k == DAA_CLASS_CONVERGING_LEFT || k == DAA_CLASS_OVERTAKEN;
     }
+    x.hold_straight = any_near && all_standing;
     x.enc_class = x.conflict ? classes[x.critical] : DAA_CLASS_NO_CONFLICT;
     x.own_role = x.conflict ? roles[x.critical] : DAA_ROLE_NONE;
 
