@@ -14,8 +14,10 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
 3. **the rules of the air** for every intruder in conflict:
 
    * head-on: turn right (the right-hand tracks only);
-   * converging from the right, we give way: pass behind it, never crossing its track ahead of it
-     (turning right when both sides would);
+   * converging from the right, we give way: pass behind it, never crossing its track ahead of it nor
+     ahead of it along its track at the closest point (turning right when both sides would); a turning
+     intruder is taken on the course its turn leads onto (:mod:`fmu_src.mpc.turn_projection`), for the
+     bands, the class and this test;
    * overtaking: pass on the right;
    * converging from the left, or being overtaken: we have the right of way and hold course and
      speed, until the time to loss of well clear falls to :attr:`ResolutionSettings.stand_on_time`
@@ -30,10 +32,12 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
    A heading change beyond :attr:`ResolutionSettings.max_track_change` counts as saturated. If the
    rules leave nothing, the rules yield (any side); if nothing at all is free (well clear is lost, or
    cannot be kept), the **recovery** candidate: the one, without an NMAC, that regains well clear
-   soonest (another kind or side must be :attr:`ResolutionSettings.recovery_hysteresis` sooner);
+   soonest (another kind or side must be :attr:`ResolutionSettings.recovery_hysteresis` sooner), and behind
+   an intruder we give way to unless every candidate behind it enters the NMAC volume;
 5. **hysteresis** (:class:`ResolutionState`): the kind, the side or sense and the reference being
    flown are kept while that reference is still free (no chasing the band edge back toward the
-   mission), then the other candidates of that kind and side first; "clear of conflict" is declared
+   mission; held straight, as chosen, while all the traffic approaching for a near pass is traffic we
+   stand on for), then the other candidates of that kind and side first; "clear of conflict" is declared
    only after the mission's trajectory, with the edge margin around it, has been free for
    :attr:`ResolutionSettings.clear_hold`.
 
