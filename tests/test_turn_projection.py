@@ -108,22 +108,34 @@ def _wrap_arr(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def test_a_held_heading_is_held_as_it_is_while_the_mission_track_moves() -> None:
+def test_a_give_way_heading_keeps_its_offset_and_a_stand_on_heading_is_held_straight() -> None:
     """The mission's track (the guidance's line of sight back to the leg) swings as the resolution carries us off
-    the leg, and turns at a waypoint: the heading being flown stays the same number (not the grid point at the
-    same offset from the moving track), also beyond the 120 deg limit of a new choice while it is free, and also
-    when the mission's track passes it while the intruder still approaches for a near pass."""
+    the leg, and turns at a waypoint. Giving way (from the right), the heading being flown keeps its offset from
+    that track (the grid point at the same offset: it relaxes toward the leg). Standing on (from the left, acting
+    8 s before the loss of well clear against an intruder that does not give way), it stays the same number,
+    also when the mission's track passes it, while the intruder still approaches."""
     v_own = np.array([75.0, 0.0, 0.0])
-    p_i, v_i = np.array([[4500.0, 4500.0, 0.0]]), np.array([[0.0, -75.0, 0.0]])  # from the right, CPA in 60 s
-    first, state = resolve(0.0, np.zeros(3), v_own, p_i, v_i, PERF, ResolutionSettings(), ResolutionState())
-    assert first.kind == ResolutionKind.HEADING and not first.recovery and first.side == 1
-    held = first.track_ref
-    for k, shift in enumerate((-0.3, -0.7, -1.5, -40.0, -100.0, 0.0, 60.0)):  # deg, + right
-        res, state = resolve(0.1 * (k + 1), np.zeros(3), v_own, p_i, v_i, PERF, ResolutionSettings(), state,
-                             track_ref=math.radians(shift))  # fmt: skip
-        assert res.kind == ResolutionKind.HEADING and res.track_ref == held, shift
-    assert math.degrees(held) < 60.0  # the last mission track was right of it: held for the near pass
-    assert abs(_wrap(held + math.radians(100.0))) > ResolutionSettings().max_track_change  # held beyond the limit
+    cases = (
+        ("give way", np.array([[4500.0, 4500.0, 0.0]]), np.array([[0.0, -75.0, 0.0]]), 2),
+        ("stand on", np.array([[3450.0, -3450.0, 0.0]]), np.array([[0.0, 75.0, 0.0]]), 1),
+    )
+    for name, p_i, v_i, role in cases:
+        first, state = resolve(0.0, np.zeros(3), v_own, p_i, v_i, PERF, ResolutionSettings(), ResolutionState())
+        assert first.kind == ResolutionKind.HEADING and not first.recovery and first.ownship_role == role, name
+        # deg, + right: giving way, the track moving less than half a grid step per sample (as the line of sight
+        # does at 0.1 s samples); standing on, also jumps, and past the heading being flown
+        shifts = (-0.3, -0.7, -1.5) if role == 2 else (-0.3, -0.7, -1.5, -40.0, 60.0)
+        for k, shift in enumerate(shifts):
+            chi = math.radians(shift)
+            res, state = resolve(0.1 * (k + 1), np.zeros(3), v_own, p_i, v_i, PERF, ResolutionSettings(), state,
+                                 track_ref=chi)  # fmt: skip
+            assert res.kind == ResolutionKind.HEADING, (name, shift)
+            if role == 2:
+                assert res.track_ref == pytest.approx(_wrap(first.track_ref + chi), abs=1e-12), shift
+            else:
+                assert res.track_ref == first.track_ref, shift
+        if role == 1:
+            assert math.degrees(first.track_ref) < 60.0  # the last mission track was right of it
 
 
 def test_closed_loop_against_the_turning_intruder_passes_behind_it() -> None:
