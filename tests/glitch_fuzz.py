@@ -52,8 +52,8 @@ SQUARE = [(8000.0, 0.0), (8000.0, 8000.0), (0.0, 8000.0), (0.0, 0.0)]
 MAX_BURST = 10  #: samples (1 s)
 RECOVERY_LIMIT = 10  #: clean samples (1 s) within which status 0 must be back
 #: After a plausible burst (a phantom obstacle, reachable states) the aircraft may really have
-#: manoeuvred hard: it is back in its envelope within this many clean samples, and from then on
-#: status 0 is back within RECOVERY_LIMIT.
+#: manoeuvred hard: it is back in its envelope within this many clean samples (its last entry, if it
+#: left the envelope again), and from then on status 0 is back within RECOVERY_LIMIT.
 PLAUSIBLE_ENVELOPE_LIMIT = 50
 #: Clean samples waited for a recovery before the burst is counted as not recovered (30 s).
 WAIT_LIMIT = 300
@@ -260,7 +260,8 @@ class FuzzReport:
         ``"unreachable"``.
     plausible : list of tuple of int
         For each plausible burst, clean samples until: a usable solve, status 0, the true aircraft
-        back in the envelope (:func:`in_envelope`), and status 0 counted from then
+        back in the envelope (:func:`in_envelope`; its last entry before status 0 there, if it left
+        the envelope again), and status 0 counted from then, that sample being 1
         (``WAIT_LIMIT + 1`` for what did not happen).
     status_counts : dict
         Status -> samples.
@@ -480,7 +481,7 @@ def fly(
                 stuck = rng.random() < 0.5
                 g = draw_glitch(rng)
                 burst = [g] * length if stuck else [g] + [draw_glitch(rng) for _ in range(length - 1)]
-                classes, usable, solved, back = [], None, None, None
+                classes, usable, solved, back, was_env = [], None, None, None, False
                 rep.bursts += 1
             if burst:
                 obs_true = obs.copy()
@@ -516,8 +517,9 @@ def fly(
                     usable = since_burst
                 if solved is None and status == 0:
                     solved = since_burst
-                if back is None and env:
+                if env and (back is None or not was_env):  # (back) into the envelope: the latest entry counts
                     back = since_burst
+                was_env = env
                 after = solved if cls != "plausible" else (None if back is None or not normal else since_burst)
                 if after is not None or since_burst > WAIT_LIMIT:
                     miss = WAIT_LIMIT + 1

@@ -417,10 +417,10 @@ def _level(k: int) -> np.ndarray:
 
 
 def test_gate_takes_the_truth_back_after_a_believed_glitch() -> None:
-    """A bank 1.5 rad off with a pitch rate of -6 rad/s, stuck: its own rates make it reachable
-    before the hold is over, so it is believed. The true state that follows is unreachable from
-    it, but reachable from the reference before the hold: it is believed at once (a jump), not
-    held for a second; and the gate goes on accepting the truth."""
+    """A bank 1.5 rad off with a pitch rate of -4 rad/s, stuck: its own rates make it reachable
+    before the hold is over (the rate bound reaches 4 rad/s after 0.6 s), so it is believed. The true
+    state that follows is unreachable from it, but reachable from the reference before the hold: it is
+    believed at once (a jump), not held for a second; and the gate goes on accepting the truth."""
     from fmu_src.mpc.gate import MeasurementGate
 
     gate = MeasurementGate(P, 10)
@@ -429,7 +429,7 @@ def test_gate_takes_the_truth_back_after_a_believed_glitch() -> None:
     verdicts = []
     for k in range(5, 12):
         g = _level(k)
-        g[6], g[10] = 1.5, -6.0
+        g[6], g[10] = 1.5, -4.0
         verdicts.append(gate.check(0.1 * k, g)[0])
     assert verdicts[0] == "reject" and "accept" in verdicts, verdicts  # held, then believed
     verdict, why = gate.check(1.2, _level(12))
@@ -446,7 +446,7 @@ def test_gate_previous_reference_expires() -> None:
         gate.check(0.1 * k, _level(k))
     for k in range(5, 25):  # stuck, believed within the (longer) hold, then agreed with for 2 s
         g = _level(k)
-        g[6], g[10] = 1.5, -6.0
+        g[6], g[10] = 1.5, -4.0
         gate.check(0.1 * k, g)
     assert gate.prev_x is not None and 2.4 - gate.prev_t > gate_mod.PREVIOUS_TIME
     assert gate.check(2.5, _level(25))[0] == "reject"
@@ -469,3 +469,56 @@ def test_reachable_accepts_real_flight_and_refuses_jumps() -> None:
     jumped[0] += 100.0
     fast[3] += 10.0
     assert not gf.reachable(prev, jumped, 0.1, P) and not gf.reachable(prev, fast, 0.1, P)
+
+
+def test_gate_rate_bound_by_hand() -> None:
+    """The body-rate bound from level flight (no rates at the reference), by hand from Euler's equations:
+    after t s the pitch rate is within 1 + 2 M_y t / J_yy + |J_zz - J_xx| / (J_yy sqrt(J_zz J_xx)) c^2 t^3 / 3
+    rad/s, c = 2 |M_max| / sqrt(2 min J) (twice the authority, the rotational energy's growth): 4.19 rad/s
+    after 0.6 s and 10.6 after 1 s with this airframe. Just inside it is accepted, just outside held."""
+    from fmu_src.mpc.gate import MeasurementGate
+
+    m = np.array([P.M_x_max, P.M_y_max, P.M_z_max])
+    c2 = (2.0 * np.linalg.norm(m)) ** 2 / (2.0 * min(P.J_xx, P.J_yy, P.J_zz))
+    gyro = abs(P.J_zz - P.J_xx) / (P.J_yy * math.sqrt(P.J_zz * P.J_xx))
+    for n in (6, 10):
+        t = 0.1 * n
+        bound = 1.0 + 2.0 * P.M_y_max * t / P.J_yy + gyro * c2 * t**3 / 3.0
+        assert bound == pytest.approx({6: 4.19, 10: 10.57}[n], abs=0.01)
+        for delta, verdict in ((-0.01, "accept"), (0.01, "reject")):
+            gate = MeasurementGate(P, 30)
+            for k in range(3):
+                gate.check(0.1 * k, _level(k))
+            for k in range(3, 2 + n):  # held: position 1 km off
+                g = _level(k)
+                g[0] += 1000.0
+                assert gate.check(0.1 * k, g)[0] == "reject"
+            x = _level(2 + n)
+            x[10] = bound + delta
+            assert gate.check(0.1 * (2 + n), x)[0] == verdict, (n, delta)
+
+
+@pytest.mark.parametrize(
+    "name, value, samples",
+    [("omega_b_y", -10.0, 9), ("phi", math.pi, 10), ("omega_b_z", 10.0, 9), ("v_b_x", 400.0, 10)],
+)
+def test_gate_holds_a_stuck_glitch_after_a_short_one(name: str, value: float, samples: int) -> None:
+    """The sequences of the glitch fuzz's slowest named bursts (seeds 9 and 11 before this test): a
+    one-sample glitch (a position 5.9 km off), the truth again, then a glitch stuck for up to 1 s. The
+    truth after the short glitch is consistent within one sample's bounds, so the reference before the
+    hold is not kept as a second hypothesis; the stuck glitch is then held for its whole length (not
+    believed as a jump against that older reference), and the truth after it is accepted."""
+    from fmu_src.mpc.gate import MeasurementGate
+
+    gate = MeasurementGate(P, 10)
+    for k in range(5):
+        assert gate.check(0.1 * k, _level(k))[0] == "accept"
+    g = _level(5)
+    g[0] -= 5915.0
+    assert gate.check(0.5, g)[0] == "reject"
+    assert gate.check(0.6, _level(6))[0] == "accept" and gate.prev_x is None
+    for k in range(7, 7 + samples):
+        g = _level(k)
+        g[STATE_NAMES.index(name)] = value
+        assert gate.check(0.1 * k, g)[0] == "reject", k
+    assert gate.check(0.1 * (7 + samples), _level(7 + samples)) == ("accept", "")

@@ -23,14 +23,18 @@ the hold; only when the aircraft really spins near its full authority can a 1 ra
 reached within a hold.
 
 A stuck glitch can still be believed: its own body rates, or the time its hold took, can make it
-reachable before the hold is over (measured in the glitch fuzz: a bank 1.5 rad off with a pitch
-rate of -6 rad/s, accepted at its third sample). The true state that follows is then unreachable
-from the glitch and was held for the whole second. So when a measurement is accepted after a
-hold, the reference it replaced is kept as the *previous* one, for up to :data:`PREVIOUS_TIME`
-after its own time. A measurement that the current reference rejects but the previous one reaches
-is believed at once, as a jump (the controller starts afresh), and the two references swap: the
-gate cannot tell which of the two is the truth, so it keeps both hypotheses, and whichever the
-measurements continue wins.
+reachable before the hold is over (a bank 1.5 rad off with a pitch rate of -4 rad/s, in level
+flight, is believed after 0.6 s). The true state that follows is then unreachable from the glitch
+and would be held for the whole second. So when a measurement is accepted after a hold only thanks
+to the bounds' growth over it (it is outside the bounds of one sample interval, the elapsed time
+over the held samples and itself), the reference it replaced is kept as the *previous* one, for up
+to :data:`PREVIOUS_TIME` after its own time. A measurement that the current reference rejects but
+the previous one reaches is believed at once, as a jump (the controller starts afresh), and the
+two references swap: the gate cannot tell which of the two is the truth, so it keeps both
+hypotheses, and whichever the measurements continue wins. When the measurement after a hold is
+within one interval's bounds (the truth back after a short glitch), no previous reference is kept:
+measured in the glitch fuzz, an older reference kept then let a glitch stuck soon after (phi = pi,
+a pitch rate of -10 rad/s) be believed at its first sample as a jump, against bounds 1.1 s wide.
 
 Checking held measurements against the QP's plan flown open loop was
 measured and rejected: when that plan diverges from the aircraft (after a failed solve), it
@@ -99,16 +103,20 @@ def measurement_problem(x: np.ndarray) -> str | None:
 class MeasurementGate:
     """Innovation gate against the last trusted measurement (see the module docstring).
 
-    Bounds after ``t`` s, per component, all from the airframe. The largest acceleration is
-    ``a_max = (max |F| + D) / m + g`` with ``D = rho (|v_ref| + 5 + a t)^2 max(CdA) / 2`` the
-    largest drag at the speeds reachable; the largest angular acceleration per axis is
-    ``(M_max + |J_j - J_k| w^2) / J_i`` with ``w = |omega_ref| + 1 + 2 (M_max / J) t`` the
-    largest reachable rate (the gyroscopic coupling of Euler's equations):
+    Bounds after ``t`` s, per component, all from the airframe: twice its control authority, plus
+    gravity, drag and the gyroscopic coupling.
 
-    * NED velocity, m/s: ``5 + 2 a_max t`` (compared in the world frame, so that a rotation
-      of the body axes is not mistaken for an acceleration);
-    * position, m: ``20 + 5 t + a_max t^2`` from the reference moved on at its velocity;
-    * body rates, rad/s: ``1 + 2 alpha_max t``;
+    * NED velocity, m/s: ``5 + a_max t`` with ``a_max = 2 max|F| / m + g + D / m`` and
+      ``D = rho s^2 max(CdA) / 2`` the largest drag at the speeds reachable, ``s = |v_ref| + 5 +
+      (2 max|F| / m + g) t`` (drag only slows the aircraft); compared in the world frame, so that
+      a rotation of the body axes is not mistaken for an acceleration;
+    * position, m: ``20 + 5 t + a_max t^2 / 2`` (the integral) from the reference moved on at its
+      velocity;
+    * body rates, rad/s, per axis: ``1 + (2 M_i t + g_i E) / J_i`` from Euler's equations, with
+      ``g_i = |J_j - J_k| / sqrt(J_j J_k)`` (so that ``|J_j - J_k| |omega_j omega_k| <= g_i T`` for
+      the rotational energy ``T``) and ``E = T0 t + sqrt(T0) c t^2 + c^2 t^3 / 3`` the bound of the
+      integral of ``T``: only the moments change it, so ``sqrt(T)`` grows at most at
+      ``c = 2 |M_max| / sqrt(2 min J)`` from the reference's ``T0``;
     * attitude, as the one angle of the rotation between the two attitudes (frame-free, no
       Euler singularity), rad: ``0.3`` plus, summed over the intervals between the reference,
       the held measurements with plausible rates and now, ``max(|omega_0|, |omega_1|) dt +
@@ -132,9 +140,15 @@ class MeasurementGate:
         m_max = np.maximum(np.abs(a.u_min[3:]), np.abs(a.u_max[3:]))
         j_cross = np.abs(J[[1, 2, 0]] - J[[2, 0, 1]])  # |J_yy - J_zz|, |J_zz - J_xx|, |J_xx - J_yy|
         # As plain floats for the per-sample check.
-        self._a0 = self.f_max / self.mass + self.g  # m/s^2, without drag
         self._alpha0 = float(np.max(m_max / J))  # rad/s^2, without gyroscopic coupling
         self._axes = tuple(zip(m_max.tolist(), j_cross.tolist(), J.tolist()))  # (M_max, |dJ|, J) per axis
+        # The rate bound (see _inconsistency): |J_j - J_k| / (J_i sqrt(J_j J_k)) per axis, 1/(kg m^2), and
+        # how fast sqrt(T) of the rotational energy T can grow at twice the moment authority,
+        # 2 |M_max| / sqrt(2 min J), sqrt(J)/s.
+        J_other = np.sqrt(J[[1, 2, 0]] * J[[2, 0, 1]])
+        self._gyro = (j_cross / (J * J_other)).tolist()
+        mx, my, mz = m_max.tolist()
+        self._spin = 2.0 * math.sqrt(mx * mx + my * my + mz * mz) / math.sqrt(2.0 * float(np.min(J)))
         self.max_hold = max(int(max_hold), 0)
         #: Floors of the twelve components (the bounds at t = 0).
         self.floor = np.empty(N_X)
@@ -179,8 +193,11 @@ class MeasurementGate:
         if self.ref_x is not None and dt > 0.0 and not why:
             held = self.held
             prev = (self.ref_x, self.ref_t)
+            # Believed after a hold only thanks to the bounds' growth over it (not within those of one
+            # sample interval): it may be a stuck glitch, and the reference it replaced the truth.
+            needed = held > 0 and bool(self._inconsistency(x, R, v_n, t, self.ref_t + dt / (held + 1))[0])
             self._take(t, x, R, v_n, trusted=True)
-            if held > 0:  # believed after a hold: the reference it replaced may have been the truth
+            if needed:
                 self.prev_x, self.prev_t = prev
             return "accept", ""
         if why and self.trusted and self._reaches_previous(t, x, R, v_n):
@@ -218,31 +235,43 @@ class MeasurementGate:
         self.ref_x, self.ref_R, self.ref_v_n, self.ref_t, self.turn, self.last_w, self.last_t = now
         return not why
 
-    def _inconsistency(self, x: np.ndarray, R: np.ndarray, v_n: np.ndarray, t_now: float) -> tuple[str, bool, float]:
+    def _inconsistency(
+        self, x: np.ndarray, R: np.ndarray, v_n: np.ndarray, t_now: float, t_bound: float | None = None
+    ) -> tuple[str, bool, float]:
         """The first quantity beyond its bound at ``t_now`` s, or ``""``; whether the body rates
         were plausible; and the bound of the turn since the reference (rad).
 
-        ``R`` (3, 3) is the attitude of ``x`` as ``R_nb`` and ``v_n`` (3,) its NED velocity.
-        Plain floats: this runs at every sample, on three-vectors.
+        ``R`` (3, 3) is the attitude of ``x`` as ``R_nb`` and ``v_n`` (3,) its NED velocity. With
+        ``t_bound`` (s) the bounds are those of that time (the turn from the reference's own rates),
+        the prediction from the reference that of ``t_now``. Plain floats: this runs at every
+        sample, on three-vectors.
         """
         t = t_now - self.ref_t
+        tb = t if t_bound is None else t_bound - self.ref_t
         xs, ref = x.tolist(), self.ref_x.tolist()
         vn, vr = v_n.tolist(), self.ref_v_n.tolist()
-        # The largest thrust, lift, drag and moments at the speeds and rates reachable (drag only
-        # slows the aircraft, so thrust and gravity bound the speed).
-        speed = math.sqrt(vr[0] ** 2 + vr[1] ** 2 + vr[2] ** 2) + FLOOR_VELOCITY + 2.0 * self._a0 * t
-        a_max = (self.f_max + self.half_rho_cda * speed * speed) / self.mass + self.g
-        w0 = max(abs(ref[9]), abs(ref[10]), abs(ref[11]))
-        w = w0 + FLOOR_RATE + 2.0 * self._alpha0 * t  # the largest reachable rate, rad/s
-        # twice the authority per axis, with the gyroscopic coupling at that rate, rad/s^2
-        alpha = [2.0 * (m + jc * w * w) / j for m, jc, j in self._axes]
-        tol_v = FLOOR_VELOCITY + 2.0 * a_max * t
-        tol_p = FLOOR_POSITION + FLOOR_VELOCITY * t + a_max * t * t
+        # Velocity: twice the largest force, gravity, and the largest drag at the speeds reachable
+        # (drag only slows the aircraft, so force and gravity bound the speed); position: its integral.
+        a_f = 2.0 * self.f_max / self.mass + self.g
+        speed = math.sqrt(vr[0] ** 2 + vr[1] ** 2 + vr[2] ** 2) + FLOOR_VELOCITY + a_f * tb
+        a_max = a_f + self.half_rho_cda * speed * speed / self.mass
+        tol_v = FLOOR_VELOCITY + a_max * tb
+        tol_p = FLOOR_POSITION + FLOOR_VELOCITY * tb + 0.5 * a_max * tb * tb
+        # Body rates, per axis from Euler's equations: |d omega_i| <= (2 M_i + |J_j - J_k| |omega_j
+        # omega_k|) / J_i dt, with |omega_j omega_k| <= T / sqrt(J_j J_k) for the rotational energy T.
+        # The moments alone change T (dT/dt = omega . M), so sqrt(T) grows at most at
+        # 2 |M_max| / sqrt(2 min J) (self._spin) and the time integral of T is at most
+        # T0 t + sqrt(T0) c t^2 + c^2 t^3 / 3 from the reference's T0.
+        jx, jy, jz = self._axes[0][2], self._axes[1][2], self._axes[2][2]
+        e0 = 0.5 * (jx * ref[9] * ref[9] + jy * ref[10] * ref[10] + jz * ref[11] * ref[11])
+        c = self._spin
+        e_int = tb * (e0 + tb * (math.sqrt(e0) * c + c * c * tb / 3.0))
         # A held measurement advances the turn budget (see below) only when all of it is plausible
         # but its attitude: its rates then bound the turn up to it.
         why = ""
         for k in range(3):
-            err, tol_w = xs[9 + k] - ref[9 + k], FLOOR_RATE + alpha[k] * t
+            m, _, j = self._axes[k]
+            err, tol_w = xs[9 + k] - ref[9 + k], FLOOR_RATE + (2.0 * m * tb / j + self._gyro[k] * e_int)
             if abs(err) > tol_w and not why:
                 why = f"{STATE_NAMES[9 + k]} = {xs[9 + k]:.4g} rad/s, {err:+.4g} in {t:.3g} s (allowed +-{tol_w:.3g})"
         for k in range(3):
@@ -266,11 +295,14 @@ class MeasurementGate:
         # rates say how far the aircraft can have turned, and an attitude glitch that stays stuck
         # is not believed merely because time has passed. trace(R_ref' R) is the sum of the
         # elementwise product.
-        dt = t_now - self.last_t
-        w_ends = max(self.last_w, math.sqrt(xs[9] ** 2 + xs[10] ** 2 + xs[11] ** 2))
+        if t_bound is None:
+            dt, turn0, last_w = t_now - self.last_t, self.turn, self.last_w
+        else:  # one interval from the reference
+            dt, turn0, last_w = tb, 0.0, math.sqrt(ref[9] ** 2 + ref[10] ** 2 + ref[11] ** 2)
+        w_ends = max(last_w, math.sqrt(xs[9] ** 2 + xs[10] ** 2 + xs[11] ** 2))
         w_mid = w_ends + 0.5 * self._alpha0 * dt  # the largest rate within the interval
         alpha_turn = 2.0 * math.sqrt(sum(((m + jc * w_mid * w_mid) / j) ** 2 for m, jc, j in self._axes))
-        turn = self.turn + w_ends * dt + 0.25 * alpha_turn * dt * dt
+        turn = turn0 + w_ends * dt + 0.25 * alpha_turn * dt * dt
         tol_r = FLOOR_ATTITUDE + turn
         angle = math.acos(min(1.0, max(-1.0, 0.5 * (float((self.ref_R * R).sum()) - 1.0))))
         if angle > tol_r:

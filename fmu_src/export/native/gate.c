@@ -106,8 +106,15 @@ void gate_init(MeasurementGate *gate, const Airframe *af, int max_hold)
         double a = m_max / J[i];
         if (i == 0 || a > alpha0) alpha0 = a;
     }
-    gate->a0 = gate->f_max / gate->mass + gate->g;
     gate->alpha0 = alpha0;
+    double j_min = J[0];
+    for (int i = 0; i < 3; ++i) {
+        double J_other = sqrt(J[(i + 1) % 3] * J[(i + 2) % 3]);
+        gate->gyro[i] = gate->axes[i][1] / (J[i] * J_other);
+        if (J[i] < j_min) j_min = J[i];
+    }
+    const double mx = gate->axes[0][0], my = gate->axes[1][0], mz = gate->axes[2][0];
+    gate->spin = 2.0 * sqrt(mx * mx + my * my + mz * mz) / sqrt(2.0 * j_min);
     gate->max_hold = max_hold > 0 ? max_hold : 0;
     for (int i = 0; i < 3; ++i) {
         gate->floor[i] = GATE_FLOOR_POSITION;
@@ -142,28 +149,32 @@ static void take(MeasurementGate *gate, double t, const double *x, double R[3][3
 }
 
 /* MeasurementGate._inconsistency: 1 with `why` when a quantity is beyond its bound; *rates_ok and
- * *turn as the Python's second and third results. */
+ * *turn as the Python's second and third results. With has_bound the bounds are those of t_bound (the
+ * turn from the reference's own rates), the prediction that of t_now. */
 static int inconsistency(const MeasurementGate *gate, const double *xs, double R[3][3], const double *vn,
-                         double t_now, int *rates_ok, double *turn_out, char *why, size_t why_size)
+                         double t_now, int has_bound, double t_bound, int *rates_ok, double *turn_out, char *why,
+                         size_t why_size)
 {
     const double *ref = gate->ref_x, *vr = gate->ref_v_n;
     double t = t_now - gate->ref_t;
+    double tb = has_bound ? t_bound - gate->ref_t : t;
     *rates_ok = 0;
     *turn_out = 0.0;
-    /* The largest thrust, lift, drag and moments at the speeds and rates reachable. */
-    double speed = sqrt(pow(vr[0], 2.0) + pow(vr[1], 2.0) + pow(vr[2], 2.0)) + GATE_FLOOR_VELOCITY
-                   + 2.0 * gate->a0 * t;
-    double a_max = (gate->f_max + gate->half_rho_cda * speed * speed) / gate->mass + gate->g;
-    double w0 = py_max(py_max(fabs(ref[9]), fabs(ref[10])), fabs(ref[11]));
-    double w = w0 + GATE_FLOOR_RATE + 2.0 * gate->alpha0 * t; /* the largest reachable rate, rad/s */
-    double alpha[3];
-    for (int k = 0; k < 3; ++k)
-        alpha[k] = 2.0 * (gate->axes[k][0] + gate->axes[k][1] * w * w) / gate->axes[k][2];
-    double tol_v = GATE_FLOOR_VELOCITY + 2.0 * a_max * t;
-    double tol_p = GATE_FLOOR_POSITION + GATE_FLOOR_VELOCITY * t + a_max * t * t;
+    /* Velocity: twice the largest force, gravity, and the largest drag at the speeds reachable. */
+    double a_f = 2.0 * gate->f_max / gate->mass + gate->g;
+    double speed = sqrt(pow(vr[0], 2.0) + pow(vr[1], 2.0) + pow(vr[2], 2.0)) + GATE_FLOOR_VELOCITY + a_f * tb;
+    double a_max = a_f + gate->half_rho_cda * speed * speed / gate->mass;
+    double tol_v = GATE_FLOOR_VELOCITY + a_max * tb;
+    double tol_p = GATE_FLOOR_POSITION + GATE_FLOOR_VELOCITY * tb + 0.5 * a_max * tb * tb;
+    /* Body rates from Euler's equations and the bound of the rotational energy (see gate.py). */
+    double jx = gate->axes[0][2], jy = gate->axes[1][2], jz = gate->axes[2][2];
+    double e0 = 0.5 * (jx * ref[9] * ref[9] + jy * ref[10] * ref[10] + jz * ref[11] * ref[11]);
+    double c = gate->spin;
+    double e_int = tb * (e0 + tb * (sqrt(e0) * c + c * c * tb / 3.0));
     int rate_bad = 0;
     for (int k = 0; k < 3; ++k) {
-        double err = xs[9 + k] - ref[9 + k], tol_w = GATE_FLOOR_RATE + alpha[k] * t;
+        double m = gate->axes[k][0], j = gate->axes[k][2];
+        double err = xs[9 + k] - ref[9 + k], tol_w = GATE_FLOOR_RATE + (2.0 * m * tb / j + gate->gyro[k] * e_int);
         if (fabs(err) > tol_w && !rate_bad) {
             rate_bad = 1;
             snprintf(why, why_size, "%s = %.4g rad/s, %+.4g in %.3g s (allowed +-%.3g)", gate_state_names[9 + k],
@@ -188,14 +199,23 @@ static int inconsistency(const MeasurementGate *gate, const double *xs, double R
     }
     if (rate_bad) return 1;
     /* The attitude as one rotation angle, at most the integral of the angular speed (see gate.py). */
-    double dt = t_now - gate->last_t;
-    double w_ends = py_max(gate->last_w, sqrt(pow(xs[9], 2.0) + pow(xs[10], 2.0) + pow(xs[11], 2.0)));
+    double dt, turn0, last_w;
+    if (!has_bound) {
+        dt = t_now - gate->last_t;
+        turn0 = gate->turn;
+        last_w = gate->last_w;
+    } else { /* one interval from the reference */
+        dt = tb;
+        turn0 = 0.0;
+        last_w = sqrt(pow(ref[9], 2.0) + pow(ref[10], 2.0) + pow(ref[11], 2.0));
+    }
+    double w_ends = py_max(last_w, sqrt(pow(xs[9], 2.0) + pow(xs[10], 2.0) + pow(xs[11], 2.0)));
     double w_mid = w_ends + 0.5 * gate->alpha0 * dt; /* the largest rate within the interval */
     double sum = 0.0;
     for (int k = 0; k < 3; ++k)
         sum += pow((gate->axes[k][0] + gate->axes[k][1] * w_mid * w_mid) / gate->axes[k][2], 2.0);
     double alpha_turn = 2.0 * sqrt(sum);
-    double turn = gate->turn + w_ends * dt + 0.25 * alpha_turn * dt * dt;
+    double turn = turn0 + w_ends * dt + 0.25 * alpha_turn * dt * dt;
     double tol_r = GATE_FLOOR_ATTITUDE + turn;
     /* trace(R_ref' R) as numpy sums the elementwise product of 9: eight in pairs, then the ninth. */
     double p[9];
@@ -230,7 +250,7 @@ static int reaches_previous(const MeasurementGate *gate, double t, const double 
     char why[8];
     int rates_ok;
     double turn;
-    return !inconsistency(&g, x, R, v_n, t, &rates_ok, &turn, why, sizeof why);
+    return !inconsistency(&g, x, R, v_n, t, 0, 0.0, &rates_ok, &turn, why, sizeof why);
 }
 
 /* Keep ref_x / ref_t (before a take) as the previous reference. */
@@ -255,13 +275,24 @@ int gate_check(MeasurementGate *gate, double t, const double x[GATE_N_X], char *
     double dt = t - gate->ref_t;
     int bad = 0, rates_ok = 0;
     double turn = 0.0;
-    if (gate->has_ref && dt > 0.0) bad = inconsistency(gate, x, R, v_n, t, &rates_ok, &turn, why, why_size);
+    if (gate->has_ref && dt > 0.0)
+        bad = inconsistency(gate, x, R, v_n, t, 0, 0.0, &rates_ok, &turn, why, why_size);
     if (gate->has_ref && dt > 0.0 && !bad) {
         int held = gate->held;
         double prev_x[GATE_N_X], prev_t = gate->ref_t;
         memcpy(prev_x, gate->ref_x, sizeof prev_x);
+        /* Believed after a hold only thanks to the bounds' growth over it: the reference replaced may have
+         * been the truth. */
+        int needed = 0;
+        if (held > 0) {
+            char w2[8];
+            int r2;
+            double t2;
+            needed = inconsistency(gate, x, R, v_n, t, 1, gate->ref_t + dt / (double)(held + 1), &r2, &t2, w2,
+                                   sizeof w2);
+        }
         take(gate, t, x, R, v_n, 1);
-        if (held > 0) keep_previous(gate, prev_x, prev_t); /* the reference replaced may have been the truth */
+        if (needed) keep_previous(gate, prev_x, prev_t);
         return GATE_ACCEPT;
     }
     if (bad && gate->trusted && reaches_previous(gate, t, x, R, v_n)) {

@@ -64,9 +64,10 @@ typedef struct {
     double f_max;         /* largest |force| of the airframe limits, N */
     double g;             /* m/s^2 */
     double half_rho_cda;  /* rho max(CdA) / 2, kg/m */
-    double a0;            /* f_max / mass + g, m/s^2 */
     double alpha0;        /* max(M_max / J), rad/s^2 */
     double axes[3][3];    /* per axis: M_max (N m), |J_j - J_k| (kg m^2), J_i (kg m^2) */
+    double gyro[3];       /* per axis: |J_j - J_k| / (J_i sqrt(J_j J_k)), 1/(kg m^2) */
+    double spin;          /* 2 |M_max| / sqrt(2 min J): the growth of sqrt(rotational energy), sqrt(J)/s */
     int max_hold;         /* longest run of rejected samples, >= 0 */
     double floor[GATE_N_X]; /* the bounds at t = 0, per component */
     /* state */
