@@ -13,9 +13,10 @@ reports status 0 ("solved") is the recovery time.
 
 ``tests/test_recovery_fuzz.py`` runs the short form; the long form is::
 
-    python tests/glitch_fuzz.py --steps 100000 [--fmu PATH] [--seed 1]
+    python tests/glitch_fuzz.py --steps 100000 [--seed 1] [--fmu PATH [--fmu-steps N] [--no-library]]
 
-which prints a table of counts and the recovery-time distribution.
+which flies the library controller, and with ``--fmu`` the controller FMU (pythonfmu or native)
+through fmpy, and prints the counts and the recovery-time distributions as one table.
 """
 
 from __future__ import annotations
@@ -277,6 +278,8 @@ class FuzzReport:
         Wall time.
     examples : list of str
         Descriptions of the bursts that broke their class's bound (at most 20).
+    seeds : str
+        The seeds flown, as text (set by :func:`fuzz_steps`).
     """
 
     steps: int = 0
@@ -293,6 +296,7 @@ class FuzzReport:
     max_altitude_error: float = 0.0
     seconds: float = 0.0
     examples: list[str] = field(default_factory=list)
+    seeds: str = ""
 
     def merge(self, other: FuzzReport) -> None:
         """Add another flight's counts to this one."""
@@ -559,85 +563,128 @@ def _pct(a: np.ndarray) -> str:
     return " / ".join(f"{np.percentile(a, q):.0f}" for q in (50, 90, 99)) + f" / {a.max()}" if a.size else "-"
 
 
-def recovery_table(rep: FuzzReport) -> str:
-    """Markdown table of the counts and the recovery-time distributions."""
-    r = np.array(rep.recovery, int)
-    us = np.array(rep.usable, int)
-    ph = np.array(rep.plausible, int).reshape(-1, 4)
-    reasons = ", ".join(f"{k}: {n}" for k, n in sorted(rep.reasons.items()))
+def recovery_table(reports: list[tuple[str, FuzzReport]]) -> str:
+    """Markdown table of the counts and the recovery-time distributions, one column per ``(label, report)``."""
+
+    def row(name: str, cell: Callable[[FuzzReport], str]) -> str:
+        return f"| {name} | " + " | ".join(cell(rep) for _, rep in reports) + " |"
+
+    def named(rep: FuzzReport) -> np.ndarray:
+        return np.array(rep.recovery, int)
+
+    def ph(rep: FuzzReport) -> np.ndarray:
+        return np.array(rep.plausible, int).reshape(-1, 4)
+
+    def within(a: np.ndarray, limit: int) -> str:
+        return f"{int(np.sum(a <= limit))} of {a.size}"
+
+    lim, env = RECOVERY_LIMIT, PLAUSIBLE_ENVELOPE_LIMIT
     lines = [
-        "| quantity | value |",
-        "|---|---|",
-        f"| controller samples | {rep.steps} |",
-        f"| glitch bursts (1-{MAX_BURST} samples) | {rep.bursts} |",
-        f"| glitched samples | {rep.glitched_samples} |",
-        f"| named bursts ({reasons}) | {r.size} |",
-        f"| named bursts back to status 0 within {RECOVERY_LIMIT * TS:g} s of clean input | "
-        f"{int(np.sum(r <= RECOVERY_LIMIT))} of {r.size} (a usable solve within {RECOVERY_LIMIT * TS:g} s: "
-        f"{int(np.sum(us <= RECOVERY_LIMIT))}) |",
-        f"| clean samples (0.1 s) to status 0 after them: p50 / p90 / p99 / max | {_pct(r)} |",
-        f"| plausible bursts (phantom obstacles, reachable states) | {len(ph)} |",
-        f"| plausible: aircraft back in its envelope within {PLAUSIBLE_ENVELOPE_LIMIT * TS:g} s, then status 0 "
-        f"within {RECOVERY_LIMIT * TS:g} s | {int(np.sum(ph[:, 2] <= PLAUSIBLE_ENVELOPE_LIMIT))}, "
-        f"{int(np.sum(ph[:, 3] <= RECOVERY_LIMIT))} of {len(ph)} |",
-        f"| plausible, clean samples to: a usable solve / status 0 / back in the envelope / status 0 from then "
-        f"(p50 / p90 / p99 / max) | {_pct(ph[:, 0])}; {_pct(ph[:, 1])}; {_pct(ph[:, 2])}; {_pct(ph[:, 3])} |",
-        f"| outputs non-finite or outside their declared range | {len(rep.bad_outputs)} |",
-        f"| smallest true separation from the head-on intruders | {rep.min_separation:.1f} m |",
-        f"| true ground speed, min / max | {rep.speed_range[0]:.1f} / {rep.speed_range[1]:.1f} m/s |",
-        f"| largest altitude deviation | {rep.max_altitude_error:.1f} m |",
-        f"| wall time | {rep.seconds:.1f} s ({1e3 * rep.seconds / max(rep.steps, 1):.2f} ms per sample) |",
+        "| quantity | " + " | ".join(label for label, _ in reports) + " |",
+        "|---" * (len(reports) + 1) + "|",
+        row("controller samples (0.1 s)", lambda r: f"{r.steps:,}"),
+        row("seeds", lambda r: r.seeds),
+        row(
+            f"glitch bursts (1-{MAX_BURST} samples) / glitched samples",
+            lambda r: f"{r.bursts:,} / {r.glitched_samples:,}",
+        ),
+        row(
+            "named bursts (" + "; ".join(sorted({k for _, r in reports for k in r.reasons})) + ")",
+            lambda r: f"{named(r).size:,} (" + "; ".join(f"{n:,}" for _, n in sorted(r.reasons.items())) + ")",
+        ),
+        row(f"named: back to status 0 within {lim * TS:g} s of clean input", lambda r: within(named(r), lim)),
+        row(
+            f"named: a usable solve (status 0 or 1) within {lim * TS:g} s",
+            lambda r: within(np.array(r.usable, int), lim),
+        ),
+        row("named: clean samples to status 0, p50 / p90 / p99 / max", lambda r: _pct(named(r))),
+        row("plausible bursts (phantom obstacles, reachable states)", lambda r: f"{len(ph(r)):,}"),
+        row(f"plausible: aircraft back in its envelope within {env * TS:g} s", lambda r: within(ph(r)[:, 2], env)),
+        row(f"plausible: then status 0 within {lim * TS:g} s", lambda r: within(ph(r)[:, 3], lim)),
+        row("plausible: clean samples to back in the envelope, p50 / p90 / p99 / max", lambda r: _pct(ph(r)[:, 2])),
+        row("plausible: from then to status 0, p50 / p90 / p99 / max", lambda r: _pct(ph(r)[:, 3])),
+        row("plausible: clean samples to status 0, p50 / p90 / p99 / max", lambda r: _pct(ph(r)[:, 1])),
+        row("outputs non-finite or outside their declared range", lambda r: str(len(r.bad_outputs))),
+        row("smallest true separation from the head-on intruders", lambda r: f"{r.min_separation:.1f} m"),
+        row("true ground speed, min / max", lambda r: f"{r.speed_range[0]:.1f} / {r.speed_range[1]:.1f} m/s"),
+        row("largest altitude deviation", lambda r: f"{r.max_altitude_error:.1f} m"),
+        row("wall time", lambda r: f"{r.seconds:.0f} s ({1e3 * r.seconds / max(r.steps, 1):.2f} ms per sample)"),
+        row("statuses of all samples", lambda r: "; ".join(f"{k}: {n:,}" for k, n in sorted(r.status_counts.items()))),
+        "",
+        "| clean samples to status 0 after a named burst | " + " | ".join(str(i) for i in range(1, lim + 1)) + " |",
+        "|---" * (lim + 1) + "|",
     ]
-    ok = r[r <= RECOVERY_LIMIT]
-    hist = np.bincount(ok, minlength=RECOVERY_LIMIT + 1)[1:]
-    lines.append("")
-    steps = " | ".join(str(i) for i in range(1, RECOVERY_LIMIT + 1))
-    lines.append(f"| clean samples to status 0 (named) | {steps} |")
-    lines.append("|---" * (RECOVERY_LIMIT + 1) + "|")
-    lines.append("| bursts | " + " | ".join(str(int(n)) for n in hist) + " |")
-    statuses = ", ".join(f"{k} ({status_label(k)}): {n}" for k, n in sorted(rep.status_counts.items()))
-    lines.append("")
-    lines.append(f"Statuses: {statuses}")
+    for label, rep in reports:
+        r = named(rep)
+        hist = np.bincount(r[r <= lim], minlength=lim + 1)[1:]
+        lines.append(f"| {label} | " + " | ".join(f"{int(n):,}" for n in hist) + " |")
+    codes = sorted({k for _, r in reports for k in r.status_counts})
+    lines += ["", "Statuses: " + ", ".join(f"{k} = {status_label(k)}" for k in codes)]
     return "\n".join(lines)
 
 
+def fuzz_steps(make: Callable[[dict], LibraryDriver | FmuDriver], steps: int, seed: int, label: str) -> FuzzReport:
+    """Flights of 500 bursts each (about 7,000 samples) from ``seed`` on, until ``steps`` samples."""
+    total = FuzzReport()
+    first = seed
+    while total.steps < steps:
+        rep = fly(make, 500, seed)
+        total.merge(rep)
+        print(
+            f"{label}, seed {seed}: {rep.steps} samples, {rep.bursts} bursts, {rep.seconds:.0f} s; total {total.steps}",
+            file=sys.stderr,
+            flush=True,
+        )
+        seed += 1
+    total.seeds = f"{first}-{seed - 1}"
+    return total
+
+
 def main(argv: list[str] | None = None) -> int:
-    """The long form: fuzz until ``--steps`` samples, print the table; exit 1 if anything failed."""
+    """The long form: fuzz the library for ``--steps`` samples, and the FMU given for ``--fmu-steps``;
+    print the table; exit 1 if any burst broke its bound or any output was bad."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--steps", type=int, default=100_000, help="controller samples to fly (default 100000)")
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--fmu", type=Path, default=None, help="fuzz this controller FMU instead of the library")
+    ap.add_argument(
+        "--steps", type=int, default=100_000, help="controller samples through the library (default 100000)"
+    )
+    ap.add_argument("--seed", type=int, default=1, help="first seed; each 500-burst flight takes the next (default 1)")
+    ap.add_argument(
+        "--fmu", type=Path, default=None, help="also fuzz this controller FMU (pythonfmu or native) through fmpy"
+    )
+    ap.add_argument("--fmu-steps", type=int, default=None, help="samples through the FMU (default: --steps)")
+    ap.add_argument("--fmu-seed", type=int, default=101, help="first seed of the FMU's flights (default 101)")
+    ap.add_argument("--no-library", action="store_true", help="fuzz only the FMU")
     args = ap.parse_args(argv)
-    if args.steps < 1:
+    if args.steps < 1 and not args.no_library:
         ap.error(f"--steps {args.steps}: must be at least 1")
     if args.fmu is not None and not args.fmu.is_file():
         ap.error(f"--fmu {args.fmu}: no such file")
+    if args.no_library and args.fmu is None:
+        ap.error("--no-library needs --fmu PATH")
+    fmu_steps = args.steps if args.fmu_steps is None else args.fmu_steps
+    if args.fmu is not None and fmu_steps < 1:
+        ap.error(f"--fmu-steps {fmu_steps}: must be at least 1")
+    reports = []
+    if not args.no_library:
+        reports.append(("library controller", fuzz_steps(LibraryDriver, args.steps, args.seed, "library")))
     if args.fmu is not None:
         n = [0]
 
         def make(params):
             n[0] += 1
             return FmuDriver(args.fmu, params, f"fuzz{n[0]}")
-    else:
-        make = LibraryDriver
-    total = FuzzReport()
-    seed = args.seed
-    # Flights of 500 bursts each (about 11,000 samples), until the sample count is reached.
-    while total.steps < args.steps:
-        rep = fly(make, 500, seed)
-        total.merge(rep)
-        print(
-            f"seed {seed}: {rep.steps} samples, {rep.bursts} bursts, {rep.seconds:.0f} s; total {total.steps}",
-            file=sys.stderr,
-            flush=True,
-        )
-        seed += 1
-    print(f"Glitch fuzz, {'FMU ' + str(args.fmu) if args.fmu else 'library controller'}, seeds {args.seed}-{seed - 1}")
+
+        reports.append((f"FMU {args.fmu.name}", fuzz_steps(make, fmu_steps, args.fmu_seed, "FMU")))
+    print(f"Glitch fuzz: {', '.join(f'{label} ({rep.seeds})' for label, rep in reports)}")
+    if args.fmu is not None:
+        print(f"FMU: {args.fmu}")
     print()
-    print(recovery_table(total))
-    for e in total.examples + total.bad_outputs[:20]:
-        print("  " + e)
-    failed = bool(total.bad_outputs) or bool(total.examples)
+    print(recovery_table(reports))
+    failed = False
+    for label, rep in reports:
+        for e in rep.examples + rep.bad_outputs[:20]:
+            print(f"  {label}: {e}")
+        failed = failed or bool(rep.bad_outputs) or bool(rep.examples)
     return 1 if failed else 0
 
 
