@@ -37,22 +37,17 @@ def _assert_fuzz(rep: gf.FuzzReport, n_bursts: int) -> None:
     assert rep.bursts == n_bursts and len(rep.recovery) + len(rep.plausible) == n_bursts
     assert len(rep.recovery) > 0.4 * n_bursts and len(rep.plausible) > 0.2 * n_bursts  # both classes met
     assert set(rep.reasons) == {"non-finite or out of range", "corrupt slot", "unreachable"}, rep.reasons
-    # the bursts issue 11 names (non-finite, out of range, or unreachable from the samples before
-    # them by the airframe's own authority): back to status 0 within 1 s of clean input after at least
-    # 99.5 % of them, and none stuck: every one within 5 s. Not every one within 1 s: with the
-    # remain-well-clear layer's tracks and tie rule merged, seed 11 has one at 2.2 s, and the long form
-    # 2 of 4,434 at 3.5 s (README, Reliability), so a bound on all would hold only for the seeds it was
-    # measured on.
+    # the bursts issue 11 names (non-finite, out of range, or unreachable from the samples before them by
+    # the airframe's own authority): every one back to status 0, and to a usable solve, within 1 s of clean input
     rec, usable = np.array(rep.recovery), np.array(rep.usable)
-    assert np.mean(rec <= gf.RECOVERY_LIMIT) >= 0.995 and rec.max() <= 5 * gf.RECOVERY_LIMIT, sorted(rec)[-5:]
-    assert np.mean(usable <= gf.RECOVERY_LIMIT) >= 0.995 and usable.max() <= 5 * gf.RECOVERY_LIMIT
-    # plausible bursts (a phantom obstacle, reachable states) may make the aircraft really manoeuvre:
-    # every one back in its envelope within 5 s, and from then on status 0 within 1 s after at least
-    # 99 % of them and within 5 s after every one
+    assert rec.max() <= gf.RECOVERY_LIMIT, [e for e in rep.examples if "plausible" not in e]
+    assert usable.max() <= gf.RECOVERY_LIMIT
+    # plausible bursts (a phantom obstacle, states the airframe could reach) may make the aircraft really
+    # manoeuvre: every one back in its envelope within 5 s (its last entry), and from then status 0 within 1 s
     ph = np.array(rep.plausible).reshape(-1, 4)
     assert ph[:, 2].max() <= gf.PLAUSIBLE_ENVELOPE_LIMIT, ph.max(axis=0)
-    assert np.mean(ph[:, 3] <= gf.RECOVERY_LIMIT) >= 0.99 and ph[:, 3].max() <= 5 * gf.RECOVERY_LIMIT, ph.max(axis=0)
-    assert len(rep.examples) <= 0.01 * n_bursts, rep.examples
+    assert ph[:, 3].max() <= gf.RECOVERY_LIMIT, (ph.max(axis=0), rep.examples)
+    assert rep.examples == []
     assert rep.bad_outputs == [], rep.bad_outputs[:5]
     # the aircraft never departed: near its altitude, and its speed (75 m/s commanded) never
     # below 40 m/s or above 100 m/s, although phantom obstacles and believed glitches made it
