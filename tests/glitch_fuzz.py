@@ -54,7 +54,10 @@ MAX_BURST = 10  #: samples (1 s)
 RECOVERY_LIMIT = 10  #: clean samples (1 s) within which status 0 must be back
 #: After a plausible burst (a phantom obstacle, reachable states) the aircraft may really have
 #: manoeuvred hard: it is back in its envelope within this many clean samples (its last entry, if it
-#: left the envelope again), and from then on status 0 is back within RECOVERY_LIMIT.
+#: left the envelope again), and from then on status 0 is back within RECOVERY_LIMIT. 5 s: up to 1 s
+#: of wrong commands at full authority, then the recovery funnel's slowest rates (0.2 rad/s in bank,
+#: 0.1 rad/s in pitch) close a 45 deg bank or 23 deg pitch excursion in 4 s; measured at most 1.8 s
+#: on 27 library seeds (README, Reliability).
 PLAUSIBLE_ENVELOPE_LIMIT = 50
 #: Clean samples waited for a recovery before the burst is counted as not recovered (30 s).
 WAIT_LIMIT = 300

@@ -38,12 +38,15 @@ def _assert_fuzz(rep: gf.FuzzReport, n_bursts: int) -> None:
     assert len(rep.recovery) > 0.4 * n_bursts and len(rep.plausible) > 0.2 * n_bursts  # both classes met
     assert set(rep.reasons) == {"non-finite or out of range", "corrupt slot", "unreachable"}, rep.reasons
     # the bursts issue 11 names (non-finite, out of range, or unreachable from the samples before them by
-    # the airframe's own authority): every one back to status 0, and to a usable solve, within 1 s of clean input
+    # the airframe's own authority): every one back to status 0, and to a usable solve, within 1 s of clean input.
+    # The clause as written; where it does not hold yet (1 of 3,531 on seeds 31-42: a stuck velocity glitch
+    # within the gate's margin, 1.1 s), README, Reliability, says so.
     rec, usable = np.array(rep.recovery), np.array(rep.usable)
     assert rec.max() <= gf.RECOVERY_LIMIT, [e for e in rep.examples if "plausible" not in e]
     assert usable.max() <= gf.RECOVERY_LIMIT
     # plausible bursts (a phantom obstacle, states the airframe could reach) may make the aircraft really
-    # manoeuvre: every one back in its envelope within 5 s (its last entry), and from then status 0 within 1 s
+    # manoeuvre: every one back in its envelope within 5 s (its last entry; gf.PLAUSIBLE_ENVELOPE_LIMIT says
+    # why 5 s), and from then status 0 within 1 s
     ph = np.array(rep.plausible).reshape(-1, 4)
     assert ph[:, 2].max() <= gf.PLAUSIBLE_ENVELOPE_LIMIT, ph.max(axis=0)
     assert ph[:, 3].max() <= gf.RECOVERY_LIMIT, (ph.max(axis=0), rep.examples)
