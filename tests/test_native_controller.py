@@ -41,6 +41,11 @@ from plant.state import INPUT_NAMES
 REPLAYS = {"b1": 40.0, "head_on": 45.0, "crossing_right": 40.0}
 #: Commands agree within this, relative to max(1, |u|) (measured: about 1e-11).
 COMMAND_TOLERANCE = 1e-8
+#: Where the two builds' inputs to the QP are not bit-identical (numpy hands the network's products to BLAS)
+#: or the solves start from a glitch's iterates, those last-bit differences grow through OSQP's factorisation
+#: (measured, relative to max(1, |u|): 1.8e-8 with the network, 1.3e-7 after a believed glitch). Far below
+#: anything physical (1e-6 N against forces of 1e3 N); an error in the port shows as far larger ones.
+LOOSE_COMMAND_TOLERANCE = 1e-6
 #: The default scenario's closed loop is compared over its first 80 s (the first leg and the first 90-degree
 #: turn): the pythonfmu run of the whole 260 s would take half of these tests' time budget.
 DEFAULT_STOP = 80.0
@@ -426,7 +431,7 @@ def test_prediction_model_2_network_commands_agree(native: dict[str, Path]) -> N
         slots[0, 2] -= 7.5
     c.free()
     print(f"prediction_model 2: largest relative command difference {worst:.3g}")
-    assert active and worst <= COMMAND_TOLERANCE
+    assert active and worst <= LOOSE_COMMAND_TOLERANCE
 
 
 def test_prediction_model_1_needs_a_full_network(native: dict[str, Path]) -> None:
@@ -471,7 +476,7 @@ def _glitched_loop(native: dict[str, Path], n: int, glitch, params: dict | None 
         assert out[STATUS] == res.status, k
         mask = [residual.sub("breaks the model by # ", m) for m in logged]
         assert mask == [residual.sub("breaks the model by # ", m) for m in res.messages], (k, logged, res.messages)
-        assert np.allclose(out[CMD], res.u, rtol=COMMAND_TOLERANCE, atol=COMMAND_TOLERANCE), k
+        assert np.allclose(out[CMD], res.u, rtol=LOOSE_COMMAND_TOLERANCE, atol=LOOSE_COMMAND_TOLERANCE), k
         statuses.add(int(res.status))
         with_messages += bool(res.messages)
         plant.step(res.u, 0.1)

@@ -211,8 +211,8 @@ def test_equilibration_is_pythons_bit_for_bit(recorded: dict, lib: ctypes.CDLL) 
 
 
 def test_every_sample_solves_as_python(recorded: dict, lib: ctypes.CDLL) -> None:
-    """Same statuses and iterations; plans and duals within 1e-10 of the largest entry (measured: 1e-12 and 2e-14;
-    numpy's BLAS sums Ad_0 @ x0 in another order)."""
+    """Same statuses and iterations; plans and duals bit for bit (the Python sums Ad_0 x_0 in the C's order, and
+    OSQP's generated solver is OSQP's own code)."""
     qp = recorded["qp"]
     c_qp = CQp(lib, recorded["setup"])
     worst_x = worst_y = 0.0
@@ -233,7 +233,7 @@ def test_every_sample_solves_as_python(recorded: dict, lib: ctypes.CDLL) -> None
     c_qp.free()
     assert n_solves == SAMPLES + 1  # the cold start solves twice
     print(f"largest relative differences: plan {worst_x:.3g}, duals {worst_y:.3g}")
-    assert worst_x <= 1e-10 and worst_y <= 1e-10, (worst_x, worst_y)
+    assert worst_x == 0.0 and worst_y == 0.0, (worst_x, worst_y)
 
 
 def test_two_instances_are_independent_and_a_copy_goes_on_as_the_original(recorded: dict, lib: ctypes.CDLL) -> None:
@@ -253,3 +253,22 @@ def test_two_instances_are_independent_and_a_copy_goes_on_as_the_original(record
             assert all(np.array_equal(x, y) for x, y in zip(ra, rb))
     for q in (a, b, other):
         q.free()
+
+
+def test_a_sample_outside_the_pattern_is_rejected_as_python(recorded: dict, lib: ctypes.CDLL) -> None:
+    """An Ad with a non-zero where the QP's pattern has no entry (fmu_src.mpc.prediction.qp_pattern): the C rejects
+    the sample as LtvMpcQp does (invalid data, nothing solved), and the next clean sample solves as the Python's."""
+    from fmu_src.mpc.qp import STATUS_INVALID_DATA
+
+    ops = recorded["ops"]
+    c_qp = CQp(lib, recorded["setup"])
+    first = next(i for i, op in enumerate(ops) if op[0] == "solve")
+    for op in ops[:first]:
+        c_qp.apply(op)
+    args = [None if a is None else a.copy() for a in ops[first][1]]
+    args[0][3, 4, 1] = 1e-3  # Ad_3: the side velocity depending on the east position
+    _, _, info = c_qp.apply(("solve", args))
+    assert (info[0], bool(info[1]), info[2]) == (STATUS_INVALID_DATA, False, 0)
+    _, _, info = c_qp.apply(ops[first])  # a clean sample (its duals were forgotten, as the Python's are)
+    assert info[0] == 1 and bool(info[1])  # OSQP solved
+    c_qp.free()

@@ -511,7 +511,8 @@ def qp_layout_header(qp: object) -> str:
     N = L.N
     dt_a = np.ldexp(1.0, -(np.arange(N) + 1))  # 1 / dt_j = 2^(j + 1): exact, and distinct per node
     make = partial(QpLayout, L.n_x, L.n_u, N, qp.soft_index, qp.soft_scale, L.n_ko, (0, 1, 2), tuple(L.soft_rate))
-    A_a, A_b = make(dt=dt_a).A, make(dt=2.0 * dt_a).A
+    A_a = make(dt=dt_a, ad_mask=L.ad_mask, bd_mask=L.bd_mask).A
+    A_b = make(dt=2.0 * dt_a, ad_mask=L.ad_mask, bd_mask=L.bd_mask).A
     if not (np.array_equal(A_a.indptr, L.A.indptr) and np.array_equal(A_a.indices, L.A.indices)):
         raise BuildError("the QP layout's pattern depends on the grid's step lengths: the native QP cannot hold it")
     varies = A_a.data != A_b.data
@@ -520,7 +521,8 @@ def qp_layout_header(qp: object) -> str:
     const = np.where(varies, 0.0, L.A.data)
     placeholders = np.zeros(L.A.nnz, bool)
     for pos in (L.pos_A, L.pos_B, L.pos_K):
-        placeholders[np.asarray(pos).ravel()] = True
+        pos = np.asarray(pos).ravel()
+        placeholders[pos[pos >= 0]] = True  # -1: an entry of Ad or Bd the pattern leaves out
     const[placeholders] = 0.0
     P = L.cost_matrix(qp._Q, qp._R, qp._P_N, 1.0, 1.0)
     if P.nnz != np.count_nonzero(P.diagonal()) or (P.indices != np.repeat(np.arange(L.n_z), np.diff(P.indptr))).any():

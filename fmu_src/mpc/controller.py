@@ -52,7 +52,7 @@ from fmu_src.mpc.kernels import Kernels
 from fmu_src.mpc.kernels import default as default_kernels
 from fmu_src.mpc.nn import NnModel
 from fmu_src.mpc.plan import PlanMemory
-from fmu_src.mpc.prediction import PredictionModel
+from fmu_src.mpc.prediction import PredictionModel, qp_pattern
 from fmu_src.mpc.protection import (
     SLACK_UNIT,
     SLACK_WEIGHT,
@@ -236,6 +236,7 @@ class MpcController:
         Q = self.dt[:, None] * q_diag[None, :]
         R = self.dt[:, None] * np.full(N_U, w.input)[None, :]
         trim_x = self.model.trim_state(self.speed_cmd)
+        ad_mask, bd_mask = qp_pattern()  # every model's structural zeros stay out of the KKT matrix
         qp = LtvMpcQp(
             N_X,
             N_U,
@@ -257,6 +258,8 @@ class MpcController:
             )[:2],
             keepout_slack_weight=(1.0, w.avoid_slack),
             settings={"max_iter": c.mpc.qp_max_iter},
+            ad_mask=ad_mask,
+            bd_mask=bd_mask,
         )
         qp.set_soft_bounds(*envelope_bounds(c.limits, N, None))
         return qp

@@ -21,12 +21,64 @@ from fmu_src.mpc.sdc import SdcModel, position_attitude_jacobian
 from fmu_src.mpc.settings import ConfigError, MpcSettings
 from fmu_src.mpc.wind import drag_in_wind
 from plant.params import AirframeParams
-from plant.state import EUL, I_U, N_U, N_X
+from plant.state import EUL, I_PSI, I_U, N_U, N_X, POS
 
 #: Rows of the accelerations ``[v_b', omega_b']`` in the state derivative.
 ACCEL_ROWS = [3, 4, 5, 9, 10, 11]
 #: Network kind each ``prediction_model`` needs.
 NN_KIND = {1: "full", 2: "residual"}
+
+
+def continuous_pattern() -> tuple[np.ndarray, np.ndarray]:
+    """Where ``A_c`` and ``B_c`` of every prediction model can be non-zero: masks (12, 12) and (12, 7).
+
+    The structure all three models share: the equations of motion do not depend on the position
+    (translation invariance), and of the rates only the north and east position rates depend on the
+    heading (``R(Theta) v_b``; the body accelerations, the Euler rates and the down rate are invariant
+    under a rotation about the vertical). The SDC blocks (:mod:`fmu_src.mpc.sdc`), the attitude
+    coupling (:func:`fmu_src.mpc.sdc.position_attitude_jacobian`), the drag in a wind (its heading
+    dependence is in the affine column, :func:`fmu_src.mpc.wind.drag_in_wind`) and the networks
+    (their inputs :data:`fmu_src.mpc.nn.FEATURE_STATES` hold neither) keep to it. The inputs and the
+    affine column (the 7th) may reach every row.
+    """
+    a = np.ones((N_X, N_X), bool)
+    a[:, POS] = False
+    a[:, I_PSI] = False
+    a[[POS.start, POS.start + 1], I_PSI] = True
+    return a, np.ones((N_X, N_U + 1), bool)
+
+
+def zoh_pattern(a_mask: np.ndarray, b_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the zero-order hold of a continuous pattern can be non-zero: masks of ``Ad`` and ``Bd``.
+
+    ``Ad = expm(A_c dt)`` is a power series in ``A_c``: its entry ``(i, j)`` can be non-zero only if
+    state ``j`` reaches the rate of state ``i`` through a chain of ``A_c``'s entries (or ``i = j``),
+    and ``Bd = (integral of expm) B_c`` only where such a chain ends at an input. So ``Ad``'s mask is
+    the reflexive transitive closure of ``a_mask`` (n, n), and ``Bd``'s that closure times ``b_mask``
+    (n, m), in Boolean arithmetic.
+    """
+    a = np.asarray(a_mask, bool)
+    reach = a | np.eye(a.shape[0], dtype=bool)
+    while True:
+        nxt = (reach.astype(int) @ reach.astype(int)) > 0
+        if np.array_equal(nxt, reach):
+            break
+        reach = nxt
+    return reach, (reach.astype(int) @ np.asarray(b_mask, bool).astype(int)) > 0
+
+
+def qp_pattern() -> tuple[np.ndarray, np.ndarray]:
+    """Masks of the entries of ``Ad`` (12, 12) and ``Bd`` (12, 6) that the QP's pattern holds.
+
+    One pattern for every prediction model, so that one OSQP set-up (and one generated solver in
+    the native build) serves them all: :func:`zoh_pattern` of :func:`continuous_pattern`. The
+    entries left out are exact zeros of every model's ``Ad`` (the position columns are unit
+    vectors; the heading column reaches only the north and east positions); leaving them out of
+    the KKT matrix makes OSQP's factorisation and solves cheaper (``benchmarks/qp_pattern.py``).
+    """
+    a, b = continuous_pattern()
+    ad, bd = zoh_pattern(a, b)
+    return ad, bd[:, :N_U]
 
 
 def checked_network(model: int, nn: NnModel | None, airframe: AirframeParams) -> NnModel | None:

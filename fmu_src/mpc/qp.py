@@ -181,6 +181,9 @@ class LtvMpcQp:
         problem scaling is computed (identity dynamics blocks if omitted).
     settings : dict
         Extra OSQP settings.
+    ad_mask, bd_mask : numpy.ndarray of bool, shapes (n_x, n_x) and (n_x, n_u), optional
+        The entries of ``Ad_j`` and ``Bd_j`` in the pattern (all by default); a sample with a
+        non-zero elsewhere is rejected (:class:`fmu_src.mpc.qp_layout.QpLayout`).
     """
 
     def __init__(
@@ -203,11 +206,15 @@ class LtvMpcQp:
         nominal: tuple[np.ndarray, np.ndarray] | None = None,
         soft_rate: tuple[bool, ...] | None = None,
         dt: np.ndarray | None = None,
+        ad_mask: np.ndarray | None = None,
+        bd_mask: np.ndarray | None = None,
     ) -> None:
         self.n_x, self.n_u, self.N = n_x, n_u, N
         self.soft_index = np.asarray(soft_index, int)
         self.soft_scale = np.ones(len(self.soft_index)) if soft_scale is None else np.asarray(soft_scale, float)
-        L = self.layout = QpLayout(n_x, n_u, N, self.soft_index, self.soft_scale, n_keepout, pos_index, soft_rate, dt)
+        L = self.layout = QpLayout(
+            n_x, n_u, N, self.soft_index, self.soft_scale, n_keepout, pos_index, soft_rate, dt, ad_mask, bd_mask
+        )
         self.n_soft = L.n_soft
         # Rate components bound (x_1 - x_0) / dt_0 at node 1: the known x_0 moves to the bounds.
         self._rate_k = np.flatnonzero(L.soft_rate)
@@ -217,7 +224,10 @@ class LtvMpcQp:
         self.ix, self.iu, self.isl, self.ia, self.n_z, self.n_c = L.ix, L.iu, L.isl, L.ia, L.n_z, L.n_c
         self.n_ko = L.n_ko
         self.r_dyn, self.r_u, self.r_soft, self.r_ko, self.r_slack = L.r_dyn, L.r_u, L.r_soft, L.r_ko, L.r_slack
-        self._pos_A, self._pos_B, self._pos_K = L.pos_A, L.pos_B, L.pos_K
+        self._pos_K = L.pos_K
+        # The entries of -Ad_j (j >= 1) and -Bd_j in the pattern: where they go, and which they are.
+        self._in_A, self._in_B = L.pos_A >= 0, L.pos_B >= 0
+        self._at_A, self._at_B = L.pos_A[self._in_A], L.pos_B[self._in_B]
 
         # --- cost: P is constant, q is updated ------------------------------------------------
         self._Q = np.asarray(Q, float).reshape(N, n_x).copy()
@@ -262,8 +272,8 @@ class LtvMpcQp:
         """
         A_nom = A.copy()
         if nominal is not None:
-            A_nom.data[self._pos_A] = -np.asarray(nominal[0])[1:]
-            A_nom.data[self._pos_B] = -np.asarray(nominal[1])
+            A_nom.data[self._at_A] = -np.asarray(nominal[0])[1:][self._in_A]
+            A_nom.data[self._at_B] = -np.asarray(nominal[1])[self._in_B]
         A_nom.data[self._pos_K] = 1.0 / np.sqrt(3.0)
         self._D, self._E, self._c = _ruiz(P, A_nom)
         P_cols = np.repeat(np.arange(self.n_z), np.diff(P.indptr))
@@ -362,6 +372,8 @@ class LtvMpcQp:
             bad = _first_bad(warm_U=warm_U, warm_X=warm_X)
         if bad is None:
             bad = self._keepout_bad()
+        if bad is None and (Ad[1:][~self._in_A].any() or Bd[~self._in_B].any()):
+            bad = "Ad or Bd has non-zeros outside the QP's sparsity pattern (fmu_src.mpc.prediction.qp_pattern)"
         if bad is not None:
             return self._rejected(f"invalid data: {bad}", x0, time.perf_counter() - t0)
         rhs = self._write_values(Ad, Bd, e, x0, x_ref, u_ref)
@@ -415,10 +427,11 @@ class LtvMpcQp:
         numpy.ndarray, shape (N, n_x)
             Right-hand side of the dynamics rows (``e``, with ``Ad_0 x_0`` in the first).
         """
-        self._Ax[self._pos_A] = -Ad[1:]
-        self._Ax[self._pos_B] = -Bd
+        self._Ax[self._at_A] = -Ad[1:][self._in_A]
+        self._Ax[self._at_B] = -Bd[self._in_B]
         rhs = e.copy()
-        rhs[0] += Ad[0] @ x0
+        # Ad_0 x_0 summed in column order (a cumulative sum, not BLAS): the native QP's sum, bit for bit.
+        rhs[0] += np.cumsum(Ad[0] * x0, axis=1)[:, -1]
         a, b = self.r_dyn
         self._l[a:b] = rhs.ravel()
         self._u[a:b] = rhs.ravel()

@@ -43,6 +43,9 @@ class QpLayout:
         state ``x_j[i]`` (False, the default for all).
     dt : numpy.ndarray, shape (N,), optional
         Step lengths of the grid, s; needed with a rate component.
+    ad_mask, bd_mask : numpy.ndarray of bool, shapes (n_x, n_x) and (n_x, n_u), optional
+        The entries of ``Ad_j`` and ``Bd_j`` the pattern holds (all by default); the others must be
+        exact zeros of every sample (:func:`fmu_src.mpc.prediction.qp_pattern`).
 
     Attributes
     ----------
@@ -60,9 +63,11 @@ class QpLayout:
         The constraint matrix with its constant entries; the changing ones hold 1.0 (so that
         no structural entry is an explicit zero that a conversion could drop).
     pos_A : numpy.ndarray of int, shape (N - 1, n_x, n_x)
-        Positions in ``A.data`` of ``-Ad_j`` for ``j = 1..N-1`` (``Ad_0`` acts on the known ``x_0``).
+        Positions in ``A.data`` of ``-Ad_j`` for ``j = 1..N-1`` (``Ad_0`` acts on the known ``x_0``);
+        -1 where ``ad_mask`` leaves the entry out.
     pos_B : numpy.ndarray of int, shape (N, n_x, n_u)
-        Positions in ``A.data`` of ``-Bd_j``.
+        Positions in ``A.data`` of ``-Bd_j``; -1 where ``bd_mask`` leaves the entry out.
+    ad_mask, bd_mask : numpy.ndarray of bool, shapes (n_x, n_x) and (n_x, n_u)
     pos_K : numpy.ndarray of int, shape (N, K, 3)
         Positions in ``A.data`` of the keep-out normals.
     """
@@ -78,8 +83,14 @@ class QpLayout:
         pos_index: tuple[int, int, int] = (0, 1, 2),
         soft_rate: tuple[bool, ...] | None = None,
         dt: np.ndarray | None = None,
+        ad_mask: np.ndarray | None = None,
+        bd_mask: np.ndarray | None = None,
     ) -> None:
         self.n_x, self.n_u, self.N = n_x, n_u, N
+        self.ad_mask = np.ones((n_x, n_x), bool) if ad_mask is None else np.asarray(ad_mask, bool)
+        self.bd_mask = np.ones((n_x, n_u), bool) if bd_mask is None else np.asarray(bd_mask, bool)
+        if self.ad_mask.shape != (n_x, n_x) or self.bd_mask.shape != (n_x, n_u):
+            raise ValueError(f"ad_mask and bd_mask must have shapes ({n_x}, {n_x}) and ({n_x}, {n_u})")
         self.n_soft = n_soft = len(soft_index)
         rate = np.zeros(n_soft, bool) if soft_rate is None else np.asarray(soft_rate, bool)
         if rate.shape != (n_soft,):
@@ -115,15 +126,15 @@ class QpLayout:
             add(rr, self.ix + j * n_x + dense_x, np.ones(n_x))  # +I on x_{j+1}
             if j >= 1:
                 R_, C_ = np.meshgrid(rr, self.ix + (j - 1) * n_x + dense_x, indexing="ij")
-                ids = next_id + np.arange(n_x * n_x).reshape(n_x, n_x)
-                next_id += n_x * n_x
-                ids_A[j] = ids
-                add(R_, C_, None, ids)
+                m = self.ad_mask
+                ids_A[j][m] = next_id + np.arange(np.count_nonzero(m))
+                next_id += np.count_nonzero(m)
+                add(R_[m], C_[m], None, ids_A[j][m])
             R_, C_ = np.meshgrid(rr, self.iu + j * n_u + dense_u, indexing="ij")
-            ids = next_id + np.arange(n_x * n_u).reshape(n_x, n_u)
-            next_id += n_x * n_u
-            ids_B[j] = ids
-            add(R_, C_, None, ids)
+            m = self.bd_mask
+            ids_B[j][m] = next_id + np.arange(np.count_nonzero(m))
+            next_id += np.count_nonzero(m)
+            add(R_[m], C_[m], None, ids_B[j][m])
         r = N * n_x
         self.r_dyn = (0, r)
         # Input bounds.
@@ -178,7 +189,7 @@ class QpLayout:
         A_tag.sort_indices()
         assert np.array_equal(A.indices, A_tag.indices) and np.array_equal(A.indptr, A_tag.indptr)
         id_of_pos = np.floor(A_tag.data).astype(int)
-        pos_of_id = np.zeros(next_id, int)
+        pos_of_id = np.full(next_id, -1)  # id 0: an entry the masks leave out
         pos_of_id[id_of_pos[id_of_pos > 0]] = np.nonzero(id_of_pos > 0)[0]
         self.pos_A = pos_of_id[ids_A[1:]] if N > 1 else np.zeros((0, n_x, n_x), int)
         self.pos_B = pos_of_id[ids_B]

@@ -105,8 +105,11 @@ int mpc_qp_init(MpcQp *qp, const QpSetup *s, char *why, size_t why_size)
     /* A's constant values (QpLayout), the rate rows' 1 / dt from this grid */
     for (int k = 0; k < QP_NNZ_A; ++k)
         qp->Ax[k] = qp_A_dt_sign[k] != 0 ? (double)qp_A_dt_sign[k] / s->dt[qp_A_dt_node[k]] : qp_A_const[k];
-    for (int k = 0; k < (QP_N - 1) * QP_NX * QP_NX; ++k) qp->Ax[qp_pos_A[k]] = 1.0;
-    for (int k = 0; k < QP_N * QP_NX * QP_NU; ++k) qp->Ax[qp_pos_B[k]] = 1.0;
+    /* qp_pos_A and qp_pos_B are -1 where the pattern leaves an entry out (prediction.qp_pattern) */
+    for (int k = 0; k < (QP_N - 1) * QP_NX * QP_NX; ++k)
+        if (qp_pos_A[k] >= 0) qp->Ax[qp_pos_A[k]] = 1.0;
+    for (int k = 0; k < QP_N * QP_NX * QP_NU; ++k)
+        if (qp_pos_B[k] >= 0) qp->Ax[qp_pos_B[k]] = 1.0;
     for (int k = 0; k < QP_N * QP_NKO * 3; ++k) qp->Ax[qp_pos_K[k]] = 1.0;
     /* q, l, u as set up */
     for (int j = 0; j < NZ; ++j) qp->q[j] = 0.0;
@@ -127,10 +130,16 @@ int mpc_qp_init(MpcQp *qp, const QpSetup *s, char *why, size_t why_size)
     for (int k = 0; k < QP_NNZ_A; ++k) A_nom[k] = qp->Ax[k];
     for (int j = 1; j < QP_N; ++j)
         for (int r = 0; r < QP_NX; ++r)
-            for (int c = 0; c < QP_NX; ++c) A_nom[qp_pos_A[((j - 1) * QP_NX + r) * QP_NX + c]] = -s->Ad_nominal[j][r][c];
+            for (int c = 0; c < QP_NX; ++c) {
+                int at = qp_pos_A[((j - 1) * QP_NX + r) * QP_NX + c];
+                if (at >= 0) A_nom[at] = -s->Ad_nominal[j][r][c];
+            }
     for (int j = 0; j < QP_N; ++j)
         for (int r = 0; r < QP_NX; ++r)
-            for (int c = 0; c < QP_NU; ++c) A_nom[qp_pos_B[(j * QP_NX + r) * QP_NU + c]] = -s->Bd_nominal[j][r][c];
+            for (int c = 0; c < QP_NU; ++c) {
+                int at = qp_pos_B[(j * QP_NX + r) * QP_NU + c];
+                if (at >= 0) A_nom[at] = -s->Bd_nominal[j][r][c];
+            }
     for (int k = 0; k < QP_N * QP_NKO * 3; ++k) A_nom[qp_pos_K[k]] = 1.0 / sqrt(3.0);
     for (int k = 0; k < QP_NNZ_A; ++k) A_nom[k] = fabs(A_nom[k]);
     for (int j = 0; j < NZ; ++j) Pd[j] = 0.0;
@@ -292,11 +301,25 @@ void mpc_qp_solve(MpcQp *qp, const double *Ad, const double *Bd, const double *e
                 return;
             }
         }
+        int outside = 0;
+        for (int k = 0; k < (N - 1) * nx * nx; ++k) outside |= qp_pos_A[k] < 0 && Ad[nx * nx + k] != 0.0;
+        for (int k = 0; k < N * nx * nu; ++k) outside |= qp_pos_B[k] < 0 && Bd[k] != 0.0;
+        if (outside) {
+            rejected(qp,
+                     "invalid data: Ad or Bd has non-zeros outside the QP's sparsity pattern "
+                     "(fmu_src.mpc.prediction.qp_pattern)",
+                     x0, t0, res);
+            return;
+        }
     }
     /* _write_values */
     for (int j = 1; j < N; ++j)
-        for (int k = 0; k < nx * nx; ++k) qp->Ax[qp_pos_A[(j - 1) * nx * nx + k]] = -Ad[j * nx * nx + k];
-    for (int k = 0; k < N * nx * nu; ++k) qp->Ax[qp_pos_B[k]] = -Bd[k];
+        for (int k = 0; k < nx * nx; ++k) {
+            int at = qp_pos_A[(j - 1) * nx * nx + k];
+            if (at >= 0) qp->Ax[at] = -Ad[j * nx * nx + k];
+        }
+    for (int k = 0; k < N * nx * nu; ++k)
+        if (qp_pos_B[k] >= 0) qp->Ax[qp_pos_B[k]] = -Bd[k];
     double rhs[QP_N * QP_NX];
     memcpy(rhs, e, sizeof rhs);
     for (int r = 0; r < nx; ++r) {
