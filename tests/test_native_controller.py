@@ -39,7 +39,8 @@ from plant.state import INPUT_NAMES
 #: closest approach at 60 s); crossing_right through its well-clear resolution, which passes behind the
 #: intruder from the right (from the first sample). The default scenario's recorded run is replayed too.
 REPLAYS = {"b1": 40.0, "head_on": 45.0, "crossing_right": 40.0}
-#: Commands agree within this, relative to max(1, |u|) (measured: about 1e-11).
+#: Commands agree within this, relative to max(1, |u|) (measured: about 1e-11; the QP stage is bit for bit, the
+#: rest of the sample's last bits differ where numpy hands a product to BLAS).
 COMMAND_TOLERANCE = 1e-8
 #: Where the two builds' inputs to the QP are not bit-identical (numpy hands the network's products to BLAS)
 #: or the solves start from a glitch's iterates, those last-bit differences grow through OSQP's factorisation
