@@ -433,10 +433,8 @@ def _rule(
     where = _passed(seen_g, g, s_, k)
     ok = where == wanted
     # The stand-on aircraft left its course by GIVE_WAY_DEVIATION or more while the other gave way (the
-    # share test of ``gave_way`` would excuse a smaller manoeuvre of its own beside a large give-way). One that
-    # does not avoid never manoeuvres for the encounter: its distance from its course is its own mission's (the
-    # overshoot of a fly-over turn, say).
-    moved = g.name in gave_way and avoids[s_.name] and dev[s_.name] >= GIVE_WAY_DEVIATION
+    # share test of ``gave_way`` would excuse a smaller manoeuvre of its own beside a large give-way).
+    moved = g.name in gave_way and dev[s_.name] >= GIVE_WAY_DEVIATION
     return {
         **out,
         "rule_followed": ok,

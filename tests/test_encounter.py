@@ -16,7 +16,7 @@ from fmu_src.mpc import encounter as enc
 from fmu_src.mpc.encounter import EncounterClass as C
 from fmu_src.mpc.encounter import OwnshipRole as R
 from orchestrator.master import AircraftRecord, ObjectRecord, RunResult, run
-from orchestrator.metrics import _rule_held, encounter_metrics, format_suite, format_summary, run_metrics, suite_row
+from orchestrator.metrics import encounter_metrics, format_suite, format_summary, run_metrics, suite_row
 from orchestrator.scenario import load_scenario, parse_scenario
 
 V = 75.0
@@ -451,27 +451,3 @@ def test_the_trajectory_figure_draws_the_intruder_the_obstacle_and_the_well_clea
     # The obstacle's fill: grey 0.45 at opacity 0.35 over white.
     fill = (round(255 * (1 - 0.35 * (1 - 0.45))),) * 3
     assert _pixels_near(img, fill, tol=3) > 300 + _pixels_near(img_alone, fill, tol=3)
-
-
-@pytest.mark.parametrize("stand_on_avoids", [True, False])
-def test_the_stand_on_aircraft_moved_only_if_it_avoids(stand_on_avoids: bool) -> None:
-    """The crossing of test_a_crossing_where_the_aircraft_on_the_left_gives_way_behind, with uav2 (the stand-on
-    aircraft) also 120 m off its course from 20 s to 50 s. Avoiding, that is a manoeuvre beside uav1's give-way:
-    the rule is broken. Not avoiding (an aircraft on its mission: a fly-over turn's overshoot, say), it never
-    manoeuvres for the encounter: the rule is kept."""
-    t = _grid(120.0)
-    p1, v1 = _straight(t, [0.0, 0.0, -1000.0], [V, 0.0, 0.0])
-    e, e_dot = _ramp(t, 30.0, 70.0, 600.0)
-    p1[:, 1] += e
-    v1[:, 1] += e_dot
-    p2, v2 = _straight(t, [4500.0, 4500.0, -1000.0], [0.0, -V, 0.0])
-    e2, e2_dot = _ramp(t, 20.0, 50.0, -120.0)  # south of its westbound course: its left
-    p2[:, 0] += e2
-    v2[:, 0] += e2_dot
-    uav2 = _record("uav2", t, p2, v2, e2)
-    uav2.avoid = stand_on_avoids
-    (pr,) = encounter_metrics(_result(t, [_record("uav1", t, p1, v1, e), uav2], []))
-
-    assert pr["gave_way"] == ["uav1"] and pr["passed"] == "behind" and pr["deviation_b"] == pytest.approx(120.0)
-    assert pr["stand_on_moved"] is stand_on_avoids
-    assert pr["rule_followed"] and _rule_held(pr, [pr]) is not stand_on_avoids, pr["rule"]

@@ -1417,58 +1417,6 @@ def test_daa_stage_with_turning_intruders_as_python(lib, monkeypatch, name, intr
     assert moved != holds, (name, judged)
 
 
-@pytest.mark.parametrize(
-    "name, p_rel, chi_i, rate_deg, turn_s",
-    [
-        # from the right, on a parallel track, turning right at 5 deg/s onto us (turning_intruder): projected
-        ("turning_from_the_right", [3600.0, 2000.0, 0.0], math.pi, 5.0, (2.0, 15.5)),
-        # from the left, straight, never giving way: we stand on, act, and hold the resolution straight
-        ("standing_on", [4500.0, -4500.0, 0.0], 0.5 * math.pi, 0.0, (0.0, 0.0)),
-    ],
-)  # fmt: skip
-def test_daa_stage_turn_projection_and_straight_hold_as_python(
-    lib, monkeypatch, name, p_rel, chi_i, rate_deg, turn_s
-) -> None:
-    """0.5 s samples, the mission's command the guidance's line of sight back to a northbound leg (so the track
-    grid moves as the resolution carries us off it): the C stage's outputs and state equal the Python's bit for
-    bit at every sample. Against the turning intruder the Python layer meets turning rates (the projection) and
-    gives way to the right; standing on, it holds its resolution straight while the mission's track moves."""
-    from fmu_src.mpc import resolution as res_mod
-
-    py = _daa_stage()
-    c = CDaa(lib, py)
-    seen = []
-    project = res_mod.project_turns
-    monkeypatch.setattr(res_mod, "project_turns", lambda *a: seen.append(a[2]) or project(*a))
-    psi, p_own = 0.0, np.array([0.0, 0.0, -1000.0])
-    p_i, chi = np.asarray(p_rel, float) + p_own, chi_i
-    outs = []
-    for k in range(120):
-        t = 0.5 * k
-        v_i = 75.0 * np.array([math.cos(chi), math.sin(chi), 0.0])
-        v_n = np.array([75.0 * math.cos(psi), 75.0 * math.sin(psi), 0.0])
-        psi_cmd = -math.atan(p_own[1] / 500.0)  # the line of sight back to the leg
-        obs = _obstacles([p_i - p_own], [v_i])
-        args = (t, v_n, psi, psi_cmd, -1000.0, float(p_own[2]), obs, None)
-        want = py.step(*args)
-        got = c.step(*args)
-        _compare_daa(got, want, (name, k))
-        assert same_bits(c.state(), daa_state_array(py.get_state())), (name, k)
-        outs.append(want)
-        psi += float(np.clip(guid_mod.wrap_angle(want.psi_cmd - psi), -math.radians(2.5), math.radians(2.5)))
-        p_own = p_own + v_n * 0.5
-        p_i = p_i + v_i * 0.5
-        if turn_s[0] <= t < turn_s[1]:
-            chi += math.radians(rate_deg) * 0.5
-    first = next(o for o in outs if o.kind != 0)
-    if name == "turning_from_the_right":
-        assert seen and first.ownship_role == 2 and guid_mod.wrap_angle(first.psi_cmd) > 0.0  # right: behind it
-    else:
-        assert first.ownship_role == 1
-        held = [o.psi_cmd for o in outs if o.kind == 1]
-        assert len(held) > 10 and max(held) - min(held) < 1e-9  # held straight while the track grid moved
-
-
 def test_daa_stage_drops_the_held_class_with_the_traffic_as_python(lib) -> None:
     """The traffic leaves the slots mid-resolution for 3 samples and comes back: C equal to Python at every
     sample (the resolution and the held class end with the traffic, and the new conflict is classified anew)."""

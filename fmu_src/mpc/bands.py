@@ -803,41 +803,6 @@ def crosses_ahead(band: Band, rel_p: np.ndarray, v_intr_n: np.ndarray, look_ahea
     return moving & (vi_h > 0.0) & (tau_x >= 0.0) & (tau_x <= rest) & (along < 0.0)
 
 
-def ahead_at_cpa(band: Band, rel_p: np.ndarray, v_intr_n: np.ndarray, look_ahead: float) -> np.ndarray:
-    """Whether the ownship, at the closest horizontal point of each candidate's straight line (after its
-    manoeuvre, within the look-ahead), is ahead of an intruder along the intruder's track, shape (C, I).
-
-    Where the suite judges a give-way aircraft (``orchestrator/metrics.py``: ahead or behind of the other at the
-    closest approach). A line that never crosses the intruder's track can still pass ahead of it: running away
-    on its course in front of it (:func:`crosses_ahead` does not see that one).
-
-    Parameters
-    ----------
-    band : Band
-    rel_p : numpy.ndarray, shape (I, 3)
-        The intruders' positions relative to the ownship now, NED, m.
-    v_intr_n : numpy.ndarray, shape (I, 3)
-        Their ground velocities, NED, m/s.
-    look_ahead : float
-        s.
-    """
-    v_i = np.asarray(v_intr_n, float).reshape(-1, 3)
-    tc = band.t_leave[:, None]
-    s2 = np.asarray(rel_p, float).reshape(-1, 3)[None] + v_i[None] * tc[:, :, None] - band.p_leave[:, None, :]
-    v2 = v_i[None] - band.v_after[:, None, :]
-    rest = np.maximum(look_ahead - tc, 0.0)
-    a = v2[..., 0] * v2[..., 0] + v2[..., 1] * v2[..., 1]
-    moving = a > 0.0
-    tau = np.where(moving, -(s2[..., 0] * v2[..., 0] + s2[..., 1] * v2[..., 1]) / np.where(moving, a, 1.0), 0.0)
-    tau = np.minimum(np.maximum(tau, 0.0), rest)
-    vi_h = np.hypot(v_i[:, 0], v_i[:, 1])
-    inv = 1.0 / np.where(vi_h > 0.0, vi_h, 1.0)
-    ux, uy = v_i[:, 0] * inv, v_i[:, 1] * inv
-    # the ownship relative to the intruder there, along the intruder's track
-    along = -((s2[..., 0] + v2[..., 0] * tau) * ux + (s2[..., 1] + v2[..., 1] * tau) * uy)
-    return (vi_h > 0.0) & (along > 0.0)
-
-
 def _recovery_terms(viol, t0, hi1, a_k, viol2, tc, hi2, nmac_win, offsets, path, t_c, n_k, dims, lat, dt):
     """The end of the last violation and any NMAC, per candidate, shapes (C,).
 

@@ -14,10 +14,8 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
 3. **the rules of the air** for every intruder in conflict:
 
    * head-on: turn right (the right-hand tracks only);
-   * converging from the right, we give way: pass behind it, never crossing its track ahead of it nor
-     ahead of it along its track at the closest point (turning right when both sides would); a turning
-     intruder is taken on the course its turn leads onto (:mod:`fmu_src.mpc.turn_projection`), for the
-     bands, the class and this test;
+   * converging from the right, we give way: pass behind it, never crossing its track ahead of it
+     (turning right when both sides would);
    * overtaking: pass on the right;
    * converging from the left, or being overtaken: we have the right of way and hold course and
      speed, until the time to loss of well clear falls to :attr:`ResolutionSettings.stand_on_time`
@@ -34,12 +32,10 @@ Every sample (:func:`resolve`, or :meth:`ResolutionLayer.step` which keeps the s
    rule-keeping candidate that regains well clear soonest without an NMAC (:func:`_rule_keeping_recovery`).
    Else, or if each of those has an NMAC, the rules yield (any side); if nothing at all is free (well clear is lost, or
    cannot be kept), the **recovery** candidate: the one, without an NMAC, that regains well clear
-   soonest (another kind or side must be :attr:`ResolutionSettings.recovery_hysteresis` sooner), and behind
-   an intruder we give way to unless every candidate behind it enters the NMAC volume;
+   soonest (another kind or side must be :attr:`ResolutionSettings.recovery_hysteresis` sooner);
 5. **hysteresis** (:class:`ResolutionState`): the kind, the side or sense and the reference being
    flown are kept while that reference is still free (no chasing the band edge back toward the
-   mission; held straight, as chosen, while all the traffic approaching for a near pass is traffic we
-   stand on for), then the other candidates of that kind and side first; "clear of conflict" is declared
+   mission), then the other candidates of that kind and side first; "clear of conflict" is declared
    only after the mission's trajectory, with the edge margin around it, has been free for
    :attr:`ResolutionSettings.clear_hold`.
 
@@ -61,7 +57,6 @@ from fmu_src.mpc.bands import (
     BandSettings,
     OwnshipNow,
     OwnshipPerformance,
-    ahead_at_cpa,
     compute_bands,
     crosses_ahead,
     horizontal_cpa,
@@ -69,7 +64,6 @@ from fmu_src.mpc.bands import (
 )
 from fmu_src.mpc.encounter import RULES_OF_THE_AIR, EncounterClass, OwnshipRole, RulesOfTheAir, geometry_class, role
 from fmu_src.mpc.settings import Limits
-from fmu_src.mpc.turn_projection import project_turns
 from fmu_src.mpc.well_clear import horizontal_miss_distance, time_to_horizontal_cpa
 
 __all__ = [
@@ -205,9 +199,6 @@ def performance_from_limits(
         g=g,
     )
 
-
-#: The classes in which we have the right of way (:data:`fmu_src.mpc.encounter.OwnshipRole.STAND_ON`).
-_STAND_ON_CLASSES = (int(EncounterClass.CONVERGING_LEFT), int(EncounterClass.OVERTAKEN))
 
 #: Recovery candidates whose regain times differ by at most this (s), and then whose changes differ by at most
 #: this many grid steps, tie (:func:`_recovery_choice`): far above the last-bit differences of two summation
@@ -456,10 +447,6 @@ def resolve(
     p_own_n, v_own_n, p_intr_n, v_intr_n, wind_n = _check_inputs(p_own_n, v_own_n, p_intr_n, v_intr_n, wind_n)
     cfg = settings.bands
     own = OwnshipNow.from_velocity(v_own_n, wind_n)
-    # The intruders as the layer plans against them: a turning one on the line its turn leads onto
-    # (turn_projection.py); the stand-on judgement of its manoeuvre keeps the measured ones.
-    p_meas_n, v_meas_n = p_intr_n, v_intr_n
-    p_intr_n, v_intr_n = _projected(p_own_n, own, p_intr_n, v_intr_n, turn_rate_intr, track_ref, vz_ref, gs_ref, cfg)
     bands = compute_bands(p_own_n, v_own_n, p_intr_n, v_intr_n, perf, cfg, wind_n, track_ref, vz_ref, gs_ref, False)
     trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
     chi_ref, vz_m, gs_m = float(trk.values[0]), float(vsb.values[0]), float(gsb.values[0])
@@ -539,7 +526,7 @@ def resolve(
     if conflict and not new.active and conflicting_roles == {int(OwnshipRole.STAND_ON)}:
         late = in_conflict & (t_each <= settings.stand_on_time)
         if not late.any() or _others_give_way(
-            late, p_own_n, v_mission, p_meas_n, v_meas_n, classes, turn_rate_intr, course_change_intr, settings
+            late, p_own_n, v_mission, p_intr_n, v_intr_n, classes, turn_rate_intr, course_change_intr, settings
         ):
             return answer(ResolutionKind.NONE, new, chi_ref, vz_m, gs_m, standing_on=True)
     # Head-on and overtaking: alter course to the right. Converging with the other on our right: pass
@@ -549,8 +536,7 @@ def resolve(
     overtaken = int(EncounterClass.OVERTAKEN) in conflicting_classes
     behind_of = in_conflict & (classes == int(EncounterClass.CONVERGING_RIGHT))
     if behind_of.any():
-        rel_b, v_b = p_intr_n[behind_of] - p_own_n, v_intr_n[behind_of]
-        ahead = crosses_ahead(trk, rel_b, v_b, cfg.look_ahead) | ahead_at_cpa(trk, rel_b, v_b, cfg.look_ahead)
+        ahead = crosses_ahead(trk, p_intr_n[behind_of] - p_own_n, v_intr_n[behind_of], cfg.look_ahead)
         behind_ok = ~ahead.any(axis=1)
     else:
         behind_ok = True
@@ -568,17 +554,8 @@ def resolve(
     vertical_first = _crossing_our_level(p_own_n, v_own_n, p_intr_n, v_intr_n, critical, settings)
     away = _away_sense(p_own_n, p_intr_n, v_intr_n, critical)
 
-    # A stand-on resolution is held straight (the number it was chosen as) while the traffic still approaching for
-    # a near pass is all traffic we have the right of way over: we acted at the last moment, with the smallest
-    # change that keeps well clear, against aircraft that do not give way, and have no margin to give back. A
-    # resolution that gives way (or turns right head-on), chosen at first sight, follows the mission's track (the
-    # grid point at the same offset) and so relaxes back toward the leg.
-    near = _near_passes(p_own_n, v_own_n, p_intr_n, v_intr_n, settings)
-    standing = np.isin(geometry_class(v_mission[None, :], v_intr_n, settings.rules), _STAND_ON_CLASSES)
-    hold_straight = bool(near.any() and standing[near].all())
-
     def try_kind(kind: int, rules_apply: bool, held_only: bool = False) -> tuple | None:
-        """The candidate of ``kind`` (index, sense, the held value or None), or None; the one being flown while free."""
+        """The candidate of ``kind`` (index, sense), or None; the one being flown while still free."""
         if kind == ResolutionKind.HEADING:
             delta, ok = d_trk, trk_ok & (behind_ok if rules_apply else True)
             senses = [1] if (rules_apply and must_right) else [1, -1]
@@ -588,30 +565,23 @@ def resolve(
             senses = [1] if (rules_apply and overtaken) else [1, -1]  # overtaken: never dive out of its way
         else:
             delta, ok, senses, default = d_gs, gsb.free, [1, -1], -1  # slower first: it passes behind
+        if not ok.any():
+            return None
         held = new.sense if (new.active and new.kind == kind) else 0
         if held_only:
             senses = [held]
         if held in senses:
-            # The reference being flown, while it is still free and on its side: no chasing the band edge. The
-            # limit of a track change does not end it (it is measured from the mission's track, the line of sight
-            # back to the leg, which swings as the resolution carries us off it): it bounds a new choice. Held
-            # straight (hold_straight), the value stays as it is, not the grid point next to it (the grid moves
-            # with the mission's track, also through a waypoint turn that the straight mission line of the bands
-            # does not foresee), and the mission's track passing it does not end it either.
+            # The reference being flown, while it is still free and on its side: no chasing the band edge.
             values = (trk, vsb, gsb)[kind - 1].values
             gap = np.abs(_wrap(values - new.value)) if kind == ResolutionKind.HEADING else np.abs(values - new.value)
             i = int(np.argmin(gap))
-            hold_ok = ok if kind != ResolutionKind.HEADING else trk.free & (behind_ok if rules_apply else True)
-            side_ok = delta[i] * held > 0 or (held != 0 and hold_straight)
-            if hold_ok[i] and side_ok and gap[i] <= 0.5 * step[kind] + 1e-9:
-                return int(i), held, (new.value if hold_straight else None)
-        if not ok.any():
-            return None
+            if ok[i] and delta[i] * held > 0 and gap[i] <= 0.5 * step[kind] + 1e-9:
+                return int(i), held
         cost = {sense: _best_cost(delta, ok, sense) for sense in senses}
         for sense in _order(held or default, cost, default):
             i = _pick(delta, ok, sense, settings.edge_margin)
             if i is not None:
-                return int(i), sense, None
+                return int(i), sense
         return None
 
     order = [int(k) for k in settings.priority]
@@ -645,7 +615,7 @@ def resolve(
                 new.active = True
                 kind, i = found
                 s = int(np.sign([d_trk, -d_vs, d_gs][kind - 1][i]))
-                return _apply(answer, new, kind, i, s, None, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
+                return _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
         for kind in order:
             if not rules_apply and not relaxed.get(kind, False):
                 continue  # the rules did not restrict this kind: nothing new without them
@@ -657,33 +627,11 @@ def resolve(
     # Recovery: the same bands with the end of the violations and the NMACs.
     bands = bands.with_recovery()
     trk, vsb, gsb = bands.track, bands.vertical_speed, bands.ground_speed
-    # The rules still pick among recoveries: a candidate that breaks one (a left turn head-on or
-    # overtaking, a descent when overtaken) must regain well clear recovery_hysteresis sooner to be taken.
-    broken_turn = (must_right & (d_trk < 0.0), overtaken & (d_vs > 0.0), np.zeros(d_gs.shape, bool))
-    # Ahead of an intruder we give way to (converging from our right) is taken only when every candidate that
-    # passes behind it enters the NMAC volume: not for a few seconds sooner (14 CFR 91.113(d): never ahead of it).
-    ahead_of = (~np.broadcast_to(behind_ok, d_trk.shape), np.zeros(d_vs.shape, bool), np.zeros(d_gs.shape, bool))
-    kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held, broken_turn, ahead_of)
+    # The rules still pick among recoveries: a candidate that breaks one must regain well clear
+    # recovery_hysteresis sooner to be taken.
+    kind, i = _recovery_choice(trk, vsb, gsb, d_trk, d_vs, d_gs, settings, held, broken)
     s = int(np.sign([d_trk, -d_vs, d_gs][kind - 1][i]))
-    return _apply(answer, new, kind, i, s, None, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
-
-
-def _projected(p_own_n, own, p_intr_n, v_intr_n, turn_rate_intr, track_ref, vz_ref, gs_ref, cfg) -> tuple:
-    """The intruders with the turning ones on the courses their turns lead onto (:func:`project_turns`, against
-    the mission's velocity: index 0 of the bands); ValueError names a bad ``turn_rate_intr``."""
-    if turn_rate_intr is None:
-        return p_intr_n, v_intr_n
-    rate = np.asarray(turn_rate_intr, float).reshape(-1)
-    if rate.shape != (len(p_intr_n),) or not np.all(np.isfinite(rate)):
-        raise ValueError(f"turn_rate_intr = {rate.tolist()}: expected {len(p_intr_n)} finite numbers (rad/s)")
-    if not np.any(rate != 0.0):
-        return p_intr_n, v_intr_n
-    chi = own.track if track_ref is None else float(track_ref)
-    vz = own.v_n[2] if vz_ref is None else float(vz_ref)
-    gs = own.ground_speed if gs_ref is None else float(gs_ref)
-    v_mission = (gs * math.cos(chi), gs * math.sin(chi), vz)
-    step = 2.0 * math.pi / cfg.n_tracks  # the track grid's resolution
-    return p_intr_n, project_turns(p_intr_n - p_own_n, v_intr_n, rate, v_mission, cfg.look_ahead, step)
+    return _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery=True)
 
 
 def _rule_keeping_recovery(
@@ -823,17 +771,15 @@ def _others_give_way(
     return True
 
 
-def _apply(answer, new, kind, i, s, held, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery: bool) -> tuple:
-    """The answer for candidate ``i`` of ``kind`` on side or sense ``s``, and the state that holds it; ``held``
-    (not None) is the value being flown, kept as it is (candidate ``i`` is the grid point next to it)."""
+def _apply(answer, new, kind, i, s, trk, vsb, gsb, chi_ref, vz_m, gs_m, recovery: bool) -> tuple:
+    """The answer for candidate ``i`` of ``kind`` on side or sense ``s``, and the state that holds it."""
     chi, vz, gs = chi_ref, vz_m, gs_m
-    value = float((trk, vsb, gsb)[kind - 1].values[i]) if held is None else float(held)
     if kind == ResolutionKind.HEADING:
-        chi = new.value = value
+        chi = new.value = float(trk.values[i])
     elif kind == ResolutionKind.VERTICAL:
-        vz = new.value = value
+        vz = new.value = float(vsb.values[i])
     else:
-        gs = new.value = value
+        gs = new.value = float(gsb.values[i])
     new.kind, new.sense = int(kind), int(s)
     return answer(kind, new, chi, vz, gs, side=s if kind == ResolutionKind.HEADING else 0, recovery=recovery)
 
@@ -852,19 +798,9 @@ def _best_cost(delta: np.ndarray, ok: np.ndarray, sign: int) -> float:
 
 
 def _recovery_choice(
-    trk: Band,
-    vsb: Band,
-    gsb: Band,
-    d_trk,
-    d_vs,
-    d_gs,
-    settings,
-    held: tuple[int, int],
-    broken: tuple,
-    ahead_of: tuple | None = None,
+    trk: Band, vsb: Band, gsb: Band, d_trk, d_vs, d_gs, settings, held: tuple[int, int], broken: tuple
 ) -> tuple[int, int]:
-    """The candidate of any kind that regains well clear soonest, without an NMAC if one exists, and then not
-    ahead of an intruder we give way to (``ahead_of``, one boolean array per kind; None: none is) if one exists.
+    """The candidate of any kind that regains well clear soonest, without an NMAC if one exists.
 
     Leaving the kind and sense ``held`` costs :attr:`ResolutionSettings.recovery_hysteresis` seconds
     (noise alone must not flip the side), and so does a candidate that breaks a rule of the air
@@ -890,15 +826,13 @@ def _recovery_choice(
         sense = np.sign(-delta[idx] if kind == ResolutionKind.VERTICAL else delta[idx])
         switch = (int(kind) != held[0]) | (sense != held[1]) if held[0] else np.zeros(idx.size, bool)
         t = band.t_regain[idx] + settings.recovery_hysteresis * (np.asarray(switch, float) + bad[idx])
-        ahead = np.zeros(idx.size) if ahead_of is None else ahead_of[int(kind) - 1][idx]
-        keys.append(np.stack([band.nmac[idx], ahead, t, np.abs(delta[idx]) / step]))
+        keys.append(np.stack([band.nmac[idx], t, np.abs(delta[idx]) / step]))
         refs.append(np.stack([np.full(idx.size, int(kind)), idx]))
     key, ref = np.concatenate(keys, axis=1), np.concatenate(refs, axis=1)
     if key.shape[1] == 0:  # nothing feasible at all: hold the mission's track
         return int(ResolutionKind.HEADING), 0
     sel = key[0] == key[0].min()  # without an NMAC, if any
-    sel &= key[1] == key[1][sel].min()  # then behind the intruders we give way to, if any
-    for row in (2, 3):  # the soonest regain, then the smallest change, each within the tie tolerance
+    for row in (1, 2):  # the soonest regain, then the smallest change, each within the tie tolerance
         sel &= key[row] <= key[row][sel].min() + RECOVERY_TIE
     best = int(np.argmax(sel))  # the first of the ties: in the priority's order, then the band's
     return int(ref[0, best]), int(ref[1, best])
@@ -919,20 +853,15 @@ def _near_pass_ahead(p_own_n, v_own_n, p_intr_n, v_intr_n, settings: ResolutionS
     Such a pass keeps the resolution: the mission's trajectory may be free only because the other
     aircraft is resolving too, and it would turn back as well.
     """
-    return bool(_near_passes(p_own_n, v_own_n, p_intr_n, v_intr_n, settings).any())
-
-
-def _near_passes(p_own_n, v_own_n, p_intr_n, v_intr_n, settings: ResolutionSettings) -> np.ndarray:
-    """:func:`_near_pass_ahead` per intruder, shape (I,)."""
     if not len(p_intr_n):
-        return np.zeros(0, bool)
+        return False
     s = p_intr_n - p_own_n
     v = v_intr_n - v_own_n
     vol, k = settings.bands.volume, settings.clear_miss_factor
     t = time_to_horizontal_cpa(s, v)
     closing = s[:, 0] * v[:, 0] + s[:, 1] * v[:, 1] < 0.0
     near = (horizontal_miss_distance(s, v) < k * vol.hmd) & (np.abs(s[:, 2] + t * v[:, 2]) < k * vol.z_thr)
-    return closing & near & (t <= settings.bands.look_ahead)
+    return bool((closing & near & (t <= settings.bands.look_ahead)).any())
 
 
 def _crossing_our_level(p_own_n, v_own_n, p_intr_n, v_intr_n, critical: int, settings: ResolutionSettings) -> bool:

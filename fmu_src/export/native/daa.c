@@ -488,24 +488,6 @@ static int crosses_ahead(const Bands *b, int ci, const double rel[3], const doub
     return moving && vi_h > 0.0 && tau_x >= 0.0 && tau_x <= rest && along < 0.0;
 }
 
-/* bands.py ahead_at_cpa for candidate ci and one intruder */
-static int ahead_at_cpa(const Bands *b, int ci, const double rel[3], const double v[3], double look_ahead)
-{
-    double tc = b->t_leave[ci];
-    double s2[3], v2[3];
-    const double *vc = b->v_after + 3 * ci;
-    for (int e = 0; e < 3; ++e) s2[e] = rel[e] + v[e] * tc - b->p_leave[3 * ci + e], v2[e] = v[e] - vc[e];
-    double rest = np_max(look_ahead - tc, 0.0);
-    double a = v2[0] * v2[0] + v2[1] * v2[1];
-    double tau = a > 0.0 ? -(s2[0] * v2[0] + s2[1] * v2[1]) / a : 0.0;
-    tau = np_min(np_max(tau, 0.0), rest);
-    double vi_h = hypot(v[0], v[1]);
-    double inv = 1.0 / (vi_h > 0.0 ? vi_h : 1.0);
-    double ux = v[0] * inv, uy = v[1] * inv;
-    double along = -((s2[0] + v2[0] * tau) * ux + (s2[1] + v2[1] * tau) * uy);
-    return vi_h > 0.0 && along > 0.0;
-}
-
 /* --- the classification (encounter.py) ---------------------------------------------------------------- */
 
 static const int class_role[6] = {DAA_ROLE_NONE,     DAA_ROLE_TURN_RIGHT, DAA_ROLE_GIVE_WAY,
@@ -585,36 +567,6 @@ static int others_give_way(const DaaConfig *c, int n, const int *late, const dou
     return 1;
 }
 
-/* --- the course a turning intruder rolls out on (turn_projection.py project_turns) ------------------------ */
-
-/* project_turns: vel (n intruders, in place) of those with a non-zero track rate turned, in the sense of the
-   rate, by steps of `step` rad while the horizontal miss distance of their straight lines from rel against vo
-   (our mission velocity) decreases, over at most a half turn and |rate| look_ahead */
-static void project_turns(int n, const double (*rel)[3], double (*vel)[3], const double *rate, const double vo[3],
-                          double look_ahead, double step)
-{
-    for (int i = 0; i < n; ++i) {
-        double w = rate[i], vn = vel[i][0], ve = vel[i][1];
-        double speed = py_hypot(vn, ve);
-        if (w == 0.0 || !(speed > 0.0)) continue;
-        double chi = atan2(ve, vn), sense = w > 0.0 ? 1.0 : -1.0;
-        double sn = rel[i][0], se = rel[i][1];
-        double r2 = sn * sn + se * se;
-        int n_steps = (int)floor(py_min(PI, fabs(w) * look_ahead) / step + 1e-9);
-        double best = INFINITY, best_psi = chi;
-        for (int k = 0; k <= n_steps; ++k) {
-            double psi = chi + sense * step * (double)k;
-            double un = speed * cos(psi) - vo[0], ue = speed * sin(psi) - vo[1];
-            double a = un * un + ue * ue;
-            double sv = sn * un + se * ue;
-            double miss2 = (sv < 0.0 && a > 0.0) ? r2 - sv * sv / a : r2;
-            if (!(miss2 < best)) break; /* the turn begins to take it away: it rolls out on the last course */
-            best = miss2, best_psi = psi;
-        }
-        if (best_psi != chi) vel[i][0] = speed * cos(best_psi), vel[i][1] = speed * sin(best_psi);
-    }
-}
-
 /* --- the resolution (resolution.py resolve) ------------------------------------------------------------ */
 
 typedef struct {
@@ -637,7 +589,6 @@ typedef struct {
     Bands *b;
     double chi_ref, vz_m, gs_m, altitude;
     int conflict, enc_class, own_role, critical;
-    int hold_straight; /* one we stand on for still approaches for a near pass: the held reference stays as is */
     double t_lowc;
     /* the candidates' changes from the mission (d_trk, -d_vs for the vertical, d_gs) */
     double *delta;
@@ -672,13 +623,11 @@ static void answer(const Ctx *x, int kind, double chi, double vz, double gs, int
     res->critical = x->critical;
 }
 
-/* _apply: the answer for candidate i of kind on side or sense s, and the state that holds it; held: the value
-   being flown (st->value) is kept as it is (candidate i is the grid point next to it) */
-static void apply_candidate(const Ctx *x, ResState *st, int kind, int i, int s, int held, int recovery,
-                            Resolution *res)
+/* _apply: the answer for candidate i of kind on side or sense s, and the state that holds it */
+static void apply_candidate(const Ctx *x, ResState *st, int kind, int i, int s, int recovery, Resolution *res)
 {
     double chi = x->chi_ref, vz = x->vz_m, gs = x->gs_m;
-    double value = held ? st->value : x->b->values[x->b->start[kind - 1] + i];
+    double value = x->b->values[x->b->start[kind - 1] + i];
     if (kind == DAA_KIND_HEADING) chi = value;
     else if (kind == DAA_KIND_VERTICAL) vz = value;
     else gs = value;
@@ -766,7 +715,7 @@ static int sides_order(int held, const int *senses, const double *cost, int n, i
 
 /* try_kind: the candidate of kind (index within its band, and sense), or 0 */
 static int try_kind(const Ctx *x, const ResState *st, int kind, int rules_apply, int held_only, const int *behind_ok,
-                    int must_right, int overtaken, int away, Keyed *scratch, int *i_out, int *s_out, int *held_out)
+                    int must_right, int overtaken, int away, Keyed *scratch, int *i_out, int *s_out)
 {
     const DaaConfig *c = x->c;
     Bands *b = x->b;
@@ -788,15 +737,16 @@ static int try_kind(const Ctx *x, const ResState *st, int kind, int rules_apply,
     } else {
         dflt = -1;
     }
-    *held_out = 0;
+    int any = 0;
+    for (int j = 0; j < n; ++j) any |= ok[j];
+    if (!any) return 0;
     int held = st->active && st->kind == kind ? st->sense : 0;
     if (held_only) senses[0] = held, n_s = 1;
     int held_in = 0;
     for (int j = 0; j < n_s; ++j) held_in |= senses[j] == held;
     double step = kind == DAA_KIND_HEADING ? 2.0 * PI / c->n_tracks : (kind == DAA_KIND_VERTICAL ? c->vs_step : c->gs_step);
     if (held_in) {
-        /* the reference being flown, while it is free (a heading: whatever the limit of a track change) and on
-           its side; held straight (x->hold_straight): as it is, on either side */
+        /* the reference being flown, while it is still free and on its side */
         int i = 0;
         double g_min = INFINITY;
         for (int j = 0; j < n; ++j) {
@@ -804,18 +754,11 @@ static int try_kind(const Ctx *x, const ResState *st, int kind, int rules_apply,
             double gap = kind == DAA_KIND_HEADING ? fabs(wrap_angle(v - st->value)) : fabs(v - st->value);
             if (j == 0 || gap < g_min) g_min = gap, i = j;
         }
-        int hold_ok = kind == DAA_KIND_HEADING
-                          ? is_free(b, s0 + i) && !(rules_apply && behind_ok != NULL && !behind_ok[i])
-                          : ok[i];
-        int side_ok = delta[i] * held > 0.0 || (held != 0 && x->hold_straight);
-        if (hold_ok && side_ok && g_min <= 0.5 * step + 1e-9) {
-            *i_out = i, *s_out = held, *held_out = x->hold_straight;
+        if (ok[i] && delta[i] * held > 0.0 && g_min <= 0.5 * step + 1e-9) {
+            *i_out = i, *s_out = held;
             return 1;
         }
     }
-    int any = 0;
-    for (int j = 0; j < n; ++j) any |= ok[j];
-    if (!any) return 0;
     double cost[2];
     for (int j = 0; j < n_s; ++j) cost[j] = best_cost(delta, ok, n, senses[j]);
     int sides[2];
@@ -830,13 +773,13 @@ static int try_kind(const Ctx *x, const ResState *st, int kind, int rules_apply,
     return 0;
 }
 
-/* _recovery_choice's key of candidate j of the kind of priority rank `rank` (nmac, ahead of a converging
-   intruder on our right (bo[j] == 0), regain time with the hysteresis charges, change in grid steps); 0 when it
-   is no candidate (infeasible, or a track change beyond the limit). A candidate that breaks a rule of the air (a
-   left turn with must_right, a descent when overtaken) costs recovery_hysteresis seconds, like leaving the held
-   kind and sense. */
+/* _recovery_choice's key of candidate j of the kind of priority rank `rank` (nmac, regain time with the
+   hysteresis charges, change in grid steps); 0 when it is no candidate (infeasible, or a track change beyond
+   the limit). A candidate that breaks a rule of the air (a left turn with must_right, a track ahead of a
+   converging intruder on our right (bo[j] == 0), a descent when overtaken) costs recovery_hysteresis seconds,
+   like leaving the held kind and sense. */
 static int recovery_key(const Ctx *x, int rank, int j, int held_kind, int held_sense, int must_right, int overtaken,
-                        const int *bo, double key[4])
+                        const int *bo, double key[3])
 {
     const DaaConfig *c = x->c;
     const Bands *b = x->b;
@@ -849,36 +792,34 @@ static int recovery_key(const Ctx *x, int rank, int j, int held_kind, int held_s
     if (!ok) return 0;
     double sense = np_sign(kind == DAA_KIND_VERTICAL ? -dlt : dlt);
     int sw = held_kind ? (kind != held_kind || sense != (double)held_sense) : 0;
-    int bad = kind == DAA_KIND_HEADING ? (must_right && dlt < 0.0)
+    int bad = kind == DAA_KIND_HEADING ? ((must_right && dlt < 0.0) || (bo && !bo[j]))
                                        : (kind == DAA_KIND_VERTICAL ? (overtaken && dlt > 0.0) : 0);
     key[0] = (double)b->nmac[i];
-    key[1] = kind == DAA_KIND_HEADING && bo && !bo[j] ? 1.0 : 0.0;
-    key[2] = b->t_regain[i] + c->recovery_hysteresis * ((double)sw + (double)bad);
-    key[3] = fabs(dlt) / step;
+    key[1] = b->t_regain[i] + c->recovery_hysteresis * ((double)sw + (double)bad);
+    key[2] = fabs(dlt) / step;
     return 1;
 }
 
-/* _recovery_choice: (kind, index within its band). The fewest NMACs, then not ahead of a converging intruder on
-   our right, then the soonest regain and then the smallest change, each within DAA_RECOVERY_TIE of the best; the
-   first of the ties in the priority's order, then the band's. Five passes over the candidates: the best NMAC
-   flag, the best ahead flag, the best time, the best change, the first one within all four. */
+/* _recovery_choice: (kind, index within its band). The fewest NMACs, then the soonest regain and then the
+   smallest change, each within DAA_RECOVERY_TIE of the best; the first of the ties in the priority's order,
+   then the band's. Four passes over the candidates: the best NMAC flag, the best time, the best change,
+   the first one within all three. */
 static void recovery_choice(const Ctx *x, int held_kind, int held_sense, int must_right, int overtaken,
                             const int *bo, int *kind_out, int *i_out)
 {
     const DaaConfig *c = x->c;
     const Bands *b = x->b;
-    double best[4] = {INFINITY, INFINITY, INFINITY, INFINITY}, key[4];
+    double best[3] = {INFINITY, INFINITY, INFINITY}, key[3];
     *kind_out = DAA_KIND_HEADING, *i_out = 0;
-    for (int pass = 0; pass < 5; ++pass) {
+    for (int pass = 0; pass < 4; ++pass) {
         for (int rank = 0; rank < c->n_priority; ++rank) {
             int kind = c->priority[rank];
             for (int j = 0; j < b->count[kind - 1]; ++j) {
                 if (!recovery_key(x, rank, j, held_kind, held_sense, must_right, overtaken, bo, key)) continue;
                 if (key[0] != best[0] && pass > 0) continue;
-                if (key[1] != best[1] && pass > 1) continue;
+                if (pass > 1 && !(key[1] <= best[1] + DAA_RECOVERY_TIE)) continue;
                 if (pass > 2 && !(key[2] <= best[2] + DAA_RECOVERY_TIE)) continue;
-                if (pass > 3 && !(key[3] <= best[3] + DAA_RECOVERY_TIE)) continue;
-                if (pass < 4) {
+                if (pass < 3) {
                     if (key[pass] < best[pass]) best[pass] = key[pass]; /* np.min */
                 } else {
                     *kind_out = kind, *i_out = j;
@@ -906,7 +847,7 @@ static int rule_keeping_recovery(const Ctx *x, const ResState *st, int must_righ
 {
     const DaaConfig *c = x->c;
     const Bands *b = x->b;
-    double best[4] = {INFINITY, INFINITY, INFINITY, INFINITY}, key[4];
+    double best[3] = {INFINITY, INFINITY, INFINITY}, key[3];
     int held_kind = st->active ? st->kind : 0, held_sense = st->active ? st->sense : 0;
     int any = 0, found = 0;
     for (int rank = 0; rank < c->n_priority && !any; ++rank)
@@ -914,18 +855,16 @@ static int rule_keeping_recovery(const Ctx *x, const ResState *st, int must_righ
             any = !breaks_rule(x, rank, j, must_right, overtaken, bo) &&
                   recovery_key(x, rank, j, held_kind, held_sense, must_right, overtaken, bo, key) && key[0] == 0.0;
     if (!any) return 0;
-    /* recovery_choice's passes (key: NMAC, ahead, regain time, change) over the rule-keeping candidates */
-    for (int pass = 0; pass < 5; ++pass) {
+    for (int pass = 0; pass < 4; ++pass) {
         for (int rank = 0; rank < c->n_priority; ++rank) {
             int kind = c->priority[rank];
             for (int j = 0; j < b->count[kind - 1]; ++j) {
                 if (breaks_rule(x, rank, j, must_right, overtaken, bo)) continue;
                 if (!recovery_key(x, rank, j, held_kind, held_sense, must_right, overtaken, bo, key)) continue;
                 if (key[0] != best[0] && pass > 0) continue;
-                if (key[1] != best[1] && pass > 1) continue;
+                if (pass > 1 && !(key[1] <= best[1] + DAA_RECOVERY_TIE)) continue;
                 if (pass > 2 && !(key[2] <= best[2] + DAA_RECOVERY_TIE)) continue;
-                if (pass > 3 && !(key[3] <= best[3] + DAA_RECOVERY_TIE)) continue;
-                if (pass < 4) {
+                if (pass < 3) {
                     if (key[pass] < best[pass]) best[pass] = key[pass];
                 } else if (!found) {
                     *kind_out = kind, *i_out = j, found = 1;
@@ -956,48 +895,32 @@ static int rule_keeping_recovery(const Ctx *x, const ResState *st, int must_righ
     return 1;
 }
 
-/* _near_passes for one intruder */
-static int near_pass_one(const DaaConfig *c, const double v_own[3], const double rel[3], const double v[3])
-{
-    double s[3], w[3];
-    for (int e = 0; e < 3; ++e) s[e] = rel[e], w[e] = v[e] - v_own[e];
-    double v2 = w[0] * w[0] + w[1] * w[1];
-    double t = v2 > 0.0 ? -(s[0] * w[0] + s[1] * w[1]) / v2 : 0.0;
-    t = np_max(t, 0.0);
-    int closing = s[0] * w[0] + s[1] * w[1] < 0.0;
-    double hmd = hypot(s[0] + t * w[0], s[1] + t * w[1]);
-    int near = hmd < c->clear_miss_factor * c->hmd && fabs(s[2] + t * w[2]) < c->clear_miss_factor * c->z_thr;
-    return closing && near && t <= c->look_ahead;
-}
-
 /* _near_pass_ahead over all n intruders */
 static int near_pass_ahead(const DaaConfig *c, const double v_own[3], int n, const double (*rel)[3],
                            const double (*v)[3])
 {
-    for (int i = 0; i < n; ++i)
-        if (near_pass_one(c, v_own, rel[i], v[i])) return 1;
+    for (int i = 0; i < n; ++i) {
+        double s[3], w[3];
+        for (int e = 0; e < 3; ++e) s[e] = rel[i][e], w[e] = v[i][e] - v_own[e];
+        double v2 = w[0] * w[0] + w[1] * w[1];
+        double t = v2 > 0.0 ? -(s[0] * w[0] + s[1] * w[1]) / v2 : 0.0;
+        t = np_max(t, 0.0);
+        int closing = s[0] * w[0] + s[1] * w[1] < 0.0;
+        double hmd = hypot(s[0] + t * w[0], s[1] + t * w[1]);
+        int near = hmd < c->clear_miss_factor * c->hmd && fabs(s[2] + t * w[2]) < c->clear_miss_factor * c->z_thr;
+        if (closing && near && t <= c->look_ahead) return 1;
+    }
     return 0;
 }
 
 /* resolve: rel (n x 3) are p_intr - p_own as the Python forms them, v (n x 3) the intruders' velocities.
  * 0, or -1 when the scratch cannot be allocated (state unchanged then). */
 static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_own[3], int n, const double (*rel)[3],
-                   const double (*v_meas)[3], const double *wind_n, double track_ref, const double *turn_rate,
+                   const double (*v)[3], const double *wind_n, double track_ref, const double *turn_rate,
                    const double *course_change, ResState *state, Resolution *res)
 {
     Own o;
     own_from(v_own, wind_n, &o);
-    /* the intruders as the layer plans against them: a turning one on the course its turn leads onto
-       (_projected, against the mission's velocity); the stand-on judgement of its manoeuvre keeps v_meas */
-    double v_proj[DAA_MAX_INTRUDERS][3];
-    if (n > 0) memcpy(v_proj, v_meas, (size_t)n * sizeof v_proj[0]);
-    int turning = 0;
-    for (int i = 0; i < n && turn_rate != NULL; ++i) turning |= turn_rate[i] != 0.0;
-    if (turning) {
-        double vm[3] = {o.ground_speed * cos(track_ref), o.ground_speed * sin(track_ref), o.vd};
-        project_turns(n, rel, v_proj, turn_rate, vm, c->look_ahead, 2.0 * PI / c->n_tracks);
-    }
-    const double (*v)[3] = (const double (*)[3])v_proj;
     Bands b;
     void *block = NULL;
     if (compute_bands(&b, &block, &o, c, p_own_z, track_ref, n, rel, v) != 0) {
@@ -1038,16 +961,6 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
         classes[i] = x.conflict ? geometry_class(c, v_mission, v[i]) : 0;
         roles[i] = class_role[classes[i]];
     }
-    /* a stand-on resolution is held straight while all the traffic approaching for a near pass is traffic we
-       have the right of way over */
-    int any_near = 0, all_standing = 1;
-    for (int i = 0; i < n; ++i) {
-        if (!near_pass_one(c, v_own, rel[i], v[i])) continue;
-        int k = geometry_class(c, v_mission, v[i]);
-        any_near = 1;
-        all_standing &= k == DAA_CLASS_CONVERGING_LEFT || k == DAA_CLASS_OVERTAKEN;
-    }
-    x.hold_straight = any_near && all_standing;
     x.enc_class = x.conflict ? classes[x.critical] : DAA_CLASS_NO_CONFLICT;
     x.own_role = x.conflict ? roles[x.critical] : DAA_ROLE_NONE;
 
@@ -1088,7 +1001,7 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
             late[i] = in_conflict[i] && t_each[i] <= c->stand_on_time;
             any_late |= late[i];
         }
-        if (!any_late || others_give_way(c, n, late, rel, v_meas, v_mission, classes, turn_rate, course_change)) {
+        if (!any_late || others_give_way(c, n, late, rel, v, v_mission, classes, turn_rate, course_change)) {
             answer(&x, DAA_KIND_NONE, x.chi_ref, x.vz_m, x.gs_m, 0, 0, 1, res);
             done = 1;
         }
@@ -1100,8 +1013,7 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
                 behind_ok[j] = 1;
                 for (int i = 0; i < n && behind_ok[j]; ++i)
                     if (in_conflict[i] && classes[i] == DAA_CLASS_CONVERGING_RIGHT &&
-                        (crosses_ahead(&b, b.start[0] + j, rel[i], v[i], c->look_ahead) ||
-                         ahead_at_cpa(&b, b.start[0] + j, rel[i], v[i], c->look_ahead)))
+                        crosses_ahead(&b, b.start[0] + j, rel[i], v[i], c->look_ahead))
                         behind_ok[j] = 0;
             }
         /* 4. the choice */
@@ -1133,12 +1045,12 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
             memcpy(order, tmp, sizeof order);
         }
         const int *bo = any_behind ? behind_ok : NULL;
-        int i_found, s_found, h_found;
+        int i_found, s_found;
         int kind_in_order = 0;
         for (int k = 0; k < n_order; ++k) kind_in_order |= order[k] == nw.kind;
         if (nw.active && kind_in_order &&
-            try_kind(&x, &nw, nw.kind, 0, 1, bo, must_right, overtaken, away, scratch, &i_found, &s_found, &h_found)) {
-            apply_candidate(&x, &nw, nw.kind, i_found, s_found, h_found, 0, res);
+            try_kind(&x, &nw, nw.kind, 0, 1, bo, must_right, overtaken, away, scratch, &i_found, &s_found)) {
+            apply_candidate(&x, &nw, nw.kind, i_found, s_found, 0, res);
             done = 1;
         }
         if (!done && !x.conflict) {
@@ -1152,7 +1064,7 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
                 recovery_terms(&b, c);
                 if (rule_keeping_recovery(&x, state, must_right, overtaken, bo, &kind, &i)) {
                     nw.active = 1;
-                    apply_candidate(&x, &nw, kind, i, (int)np_sign(x.delta[b.start[kind - 1] + i]), 0, 1, res);
+                    apply_candidate(&x, &nw, kind, i, (int)np_sign(x.delta[b.start[kind - 1] + i]), 1, res);
                     done = 1;
                     break;
                 }
@@ -1163,9 +1075,9 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
                                                        : (kind == DAA_KIND_VERTICAL ? overtaken : 0);
                 if (!rules_apply && !relaxed) continue;
                 if (try_kind(&x, &nw, kind, rules_apply, 0, bo, must_right, overtaken, away, scratch, &i_found,
-                             &s_found, &h_found)) {
+                             &s_found)) {
                     nw.active = 1;
-                    apply_candidate(&x, &nw, kind, i_found, s_found, h_found, 0, res);
+                    apply_candidate(&x, &nw, kind, i_found, s_found, 0, res);
                     done = 1;
                 }
             }
@@ -1177,7 +1089,7 @@ static int resolve(const DaaConfig *c, double t, double p_own_z, const double v_
             recovery_choice(&x, held_kind, held_sense, must_right, overtaken, bo, &kind, &i);
             double dlt = x.delta[b.start[kind - 1] + i]; /* d_trk, -d_vs, d_gs */
             int s = (int)np_sign(dlt);
-            apply_candidate(&x, &nw, kind, i, s, 0, 1, res);
+            apply_candidate(&x, &nw, kind, i, s, 1, res);
         }
     }
     *state = nw;
