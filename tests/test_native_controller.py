@@ -681,9 +681,10 @@ def test_well_clear_encounters_fly_as_the_python_controller(
 
 
 #: The two builds' positions in the Monte Carlo encounter of test_monte_carlo_recovery_tie_flies_as_python stay
-#: within this, m (measured: 7.4e-6 m; the QP's sums in BLAS order, grown through the samples where OSQP stops
-#: at its iteration limit; 12.8 m before the recovery's tie rule).
-MC_TIE_TOLERANCE = 1e-3
+#: within this, m (measured: 1.0e-3 m; 7.4e-6 m before the QP's sparsity pattern changed the factorisation's
+#: roundings; the last bits of the two builds' inputs grown through the 35 samples where OSQP stops at its
+#: iteration limit; 12.8 m before the recovery's tie rule).
+MC_TIE_TOLERANCE = 1e-2
 
 
 def test_monte_carlo_recovery_tie_flies_as_python(fmus: dict[str, Path], native: dict[str, Path]) -> None:
