@@ -15,8 +15,10 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,7 @@ import b1  # noqa: E402
 import run as bench  # noqa: E402  (benchmarks/run.py: B1's closed loop)
 
 from fmu_src.fmi.variables import CONTROLLER_VARIABLES  # noqa: E402
-from orchestrator.master import OBSTACLE_INPUTS, FmuComponent  # noqa: E402
+from orchestrator.master import OBSTACLE_INPUTS, FmuComponent, MasterError  # noqa: E402
 from plant.state import INPUT_NAMES, STATE_NAMES  # noqa: E402
 
 
@@ -69,11 +71,21 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=b1.DURATION, help="simulated seconds (default %(default)s)")
     ap.add_argument("--repeats", type=int, default=3, help="runs (default %(default)s)")
     args = ap.parse_args()
+    if not (math.isfinite(args.duration) and 1.0 <= args.duration <= 3600.0):
+        ap.error(f"--duration {args.duration}: must be 1 to 3600 s")
+    if not 1 <= args.repeats <= 100:
+        ap.error(f"--repeats {args.repeats}: must be 1 to 100")
+    for f in (args.fmu_a, args.fmu_b):
+        if not zipfile.is_zipfile(f):
+            ap.error(f"{f}: not an FMU (no such file, or not a zip archive)")
     print("| run | A doStep p50 [ms] | B doStep p50 [ms] | median of B / A per sample | largest command difference |")
     print("|---|---|---|---|---|")
     ratios = []
     for r in range(args.repeats):
-        ta, tb, diff = paired_run(args.fmu_a, args.fmu_b, args.duration)
+        try:
+            ta, tb, diff = paired_run(args.fmu_a, args.fmu_b, args.duration)
+        except (MasterError, OSError, ValueError) as e:  # an FMU that is not a controller FMU of this project
+            ap.error(f"{args.fmu_a} / {args.fmu_b}: {e}")
         ratios.append(tb / ta)
         print(
             f"| {r + 1} | {np.median(ta) * 1e3:.3f} | {np.median(tb) * 1e3:.3f} | {np.median(tb / ta):.3f} "

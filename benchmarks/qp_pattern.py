@@ -24,6 +24,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -108,6 +109,10 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=b1.DURATION, help="simulated seconds of B1 (default %(default)s)")
     ap.add_argument("--repeats", type=int, default=5, help="interleaved replays per pattern (default %(default)s)")
     args = ap.parse_args()
+    if not (math.isfinite(args.duration) and 1.0 <= args.duration <= 3600.0):
+        ap.error(f"--duration {args.duration}: must be 1 to 3600 s")
+    if not 1 <= args.repeats <= 100:
+        ap.error(f"--repeats {args.repeats}: must be 1 to 100")
     recs = {m: record(m, args.duration) for m in (0, 2)}
     ad_mask, bd_mask = qp_pattern()
     print(

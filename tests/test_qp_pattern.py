@@ -6,14 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-from test_nn import _random_model
+from test_nn import _random_model, _states
 
 from fmu_src.fmi.config import build_controller
 from fmu_src.mpc.nn import load_default
 from fmu_src.mpc.prediction import continuous_pattern, qp_pattern, zoh_pattern
 from fmu_src.mpc.qp import STATUS_INVALID_DATA
 from fmu_src.mpc.sdc import position_attitude_jacobian
-from plant.params import AirframeParams
 from plant.state import N_U, N_X
 
 
@@ -72,18 +71,9 @@ def test_every_prediction_model_keeps_to_the_pattern(case: str, kernels) -> None
     ctrl = build_controller(params, nn, kernels)
     ad_mask, bd_mask = qp_pattern()
     rng = np.random.default_rng(7)
-    p = AirframeParams()
     N = ctrl.N
     for trial in range(4):
-        lin = np.zeros((N, N_X))
-        lin[:, 0:3] = rng.uniform(-5e3, 5e3, (N, 3))
-        lin[:, 3] = rng.uniform(50.0, 100.0, N)
-        lin[:, 4:6] = rng.uniform(-8.0, 8.0, (N, 2))
-        lin[:, 6] = rng.uniform(-0.8, 0.8, N)
-        lin[:, 7] = rng.uniform(-0.4, 0.4, N)
-        lin[:, 8] = rng.uniform(-np.pi, np.pi, N)
-        lin[:, 9:12] = rng.uniform(-0.5, 0.5, (N, 3))
-        u_lin = rng.uniform(p.u_min, p.u_max, (N, N_U))
+        lin, u_lin = _states(rng, N)
         wind = None if trial == 0 else rng.uniform(-20.0, 20.0, 3)
         Ad, Bd, _ = ctrl.model.discretise(lin, position_attitude_jacobian(lin), u_lin, wind)
         assert not np.any(Ad[:, ~ad_mask]), (case, trial)

@@ -226,8 +226,11 @@ class LtvMpcQp:
         self.r_dyn, self.r_u, self.r_soft, self.r_ko, self.r_slack = L.r_dyn, L.r_u, L.r_soft, L.r_ko, L.r_slack
         self._pos_K = L.pos_K
         # The entries of -Ad_j (j >= 1) and -Bd_j in the pattern: where they go, and which they are.
-        self._in_A, self._in_B = L.pos_A >= 0, L.pos_B >= 0
-        self._at_A, self._at_B = L.pos_A[self._in_A], L.pos_B[self._in_B]
+        # As flat indices into Ad[1:] and Bd (a take per sample, cheaper than a boolean mask), and the ones left out.
+        pa, pb = L.pos_A.ravel(), L.pos_B.ravel()
+        self._in_A, self._in_B = np.flatnonzero(pa >= 0), np.flatnonzero(pb >= 0)
+        self._out_A, self._out_B = np.flatnonzero(pa < 0), np.flatnonzero(pb < 0)
+        self._at_A, self._at_B = pa[self._in_A], pb[self._in_B]
 
         # --- cost: P is constant, q is updated ------------------------------------------------
         self._Q = np.asarray(Q, float).reshape(N, n_x).copy()
@@ -272,8 +275,8 @@ class LtvMpcQp:
         """
         A_nom = A.copy()
         if nominal is not None:
-            A_nom.data[self._at_A] = -np.asarray(nominal[0])[1:][self._in_A]
-            A_nom.data[self._at_B] = -np.asarray(nominal[1])[self._in_B]
+            A_nom.data[self._at_A] = -np.asarray(nominal[0], float)[1:].ravel()[self._in_A]
+            A_nom.data[self._at_B] = -np.asarray(nominal[1], float).ravel()[self._in_B]
         A_nom.data[self._pos_K] = 1.0 / np.sqrt(3.0)
         self._D, self._E, self._c = _ruiz(P, A_nom)
         P_cols = np.repeat(np.arange(self.n_z), np.diff(P.indptr))
@@ -372,7 +375,7 @@ class LtvMpcQp:
             bad = _first_bad(warm_U=warm_U, warm_X=warm_X)
         if bad is None:
             bad = self._keepout_bad()
-        if bad is None and (Ad[1:][~self._in_A].any() or Bd[~self._in_B].any()):
+        if bad is None and (Ad[1:].ravel()[self._out_A].any() or Bd.ravel()[self._out_B].any()):
             bad = "Ad or Bd has non-zeros outside the QP's sparsity pattern (fmu_src.mpc.prediction.qp_pattern)"
         if bad is not None:
             return self._rejected(f"invalid data: {bad}", x0, time.perf_counter() - t0)
@@ -427,8 +430,8 @@ class LtvMpcQp:
         numpy.ndarray, shape (N, n_x)
             Right-hand side of the dynamics rows (``e``, with ``Ad_0 x_0`` in the first).
         """
-        self._Ax[self._at_A] = -Ad[1:][self._in_A]
-        self._Ax[self._at_B] = -Bd[self._in_B]
+        self._Ax[self._at_A] = -Ad[1:].ravel()[self._in_A]
+        self._Ax[self._at_B] = -Bd.ravel()[self._in_B]
         rhs = e.copy()
         # Ad_0 x_0 summed in column order (a cumulative sum, not BLAS): the native QP's sum, bit for bit.
         rhs[0] += np.cumsum(Ad[0] * x0, axis=1)[:, -1]
